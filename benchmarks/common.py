@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
 
 import torch
+
+from nudge.bench.report import machine_info, markdown_table  # noqa: F401  (re-exported)
 
 
 def time_call(fn: Callable[[], object], repeats: int, warmup: int = 10, rounds: int = 3) -> float:
@@ -30,37 +29,6 @@ def time_call(fn: Callable[[], object], repeats: int, warmup: int = 10, rounds: 
             times.append(time.perf_counter() - t0)
         medians.append(statistics.median(times))
     return 1e3 * min(medians)
-
-
-def machine_info() -> dict:
-    """What ran the benchmark: CPU model, cores, OS, Python and torch versions."""
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return dict(cpu=cpu, logical_cores=os.cpu_count(), os=platform.platform(),
-                python=platform.python_version(), torch=torch.__version__,
-                cuda=torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-                date=datetime.now(timezone.utc).strftime("%Y-%m-%d"))
-
-
-def markdown_table(rows: list[dict], cols: list[tuple[str, str]]) -> str:
-    """Rows as a markdown table; floats to 3 decimals, None as a dash."""
-    def fmt(v):
-        if v is None:
-            return "-"
-        if isinstance(v, float):
-            return f"{v:.3f}"
-        return str(v)
-
-    head = "| " + " | ".join(c for c, _ in cols) + " |"
-    sep = "|" + "|".join("---" for _ in cols) + "|"
-    body = ["| " + " | ".join(fmt(r.get(k)) for _, k in cols) + " |" for r in rows]
-    return "\n".join([head, sep, *body])
 
 
 def write_results(out: Path, name: str, record: dict, table: str) -> None:

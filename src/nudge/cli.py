@@ -4,6 +4,8 @@ Commands:
     spherize    fit collision spheres to a mesh or to a URDF's collision meshes
     serve-esdf  fuse depth frames into a voxel ESDF and serve snapshots over ZMQ
     robots      list the built-in robots and their sphere sets
+    demo        the shipped sphere-manifold policy with and without NUDGE
+    bench       task benchmarks (``nudge bench sphere``, ``sphere-demos``, ``sphere-train``)
 """
 
 from __future__ import annotations
@@ -38,6 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=service.run)
     p = sub.add_parser("robots", help="list the built-in robots")
     p.set_defaults(func=_robots)
+    from nudge.bench import cli as bench_cli
+
+    bench_cli.add_demo(sub)
+    bench_cli.add_bench(sub)
     return parser
 
 

@@ -13,6 +13,7 @@ from nudge.world.perception import (
     depth_to_points,
     self_filter,
 )
+from nudge.world.per_row import BoxPerRow
 from nudge.world.primitives import Box, Capsule, Cylinder, HalfSpace, Sphere
 from nudge.world.service import (
     DepthSender,
@@ -23,6 +24,6 @@ from nudge.world.service import (
 )
 from nudge.world.voxel import VoxelESDF
 
-__all__ = ["SDF", "Sphere", "Box", "Capsule", "Cylinder", "HalfSpace", "Union", "Transform",
+__all__ = ["SDF", "BoxPerRow", "Sphere", "Box", "Capsule", "Cylinder", "HalfSpace", "Union", "Transform",
     "VoxelESDF", "PinholeIntrinsics", "DepthFilter", "DepthFrame", "depth_to_points", "self_filter",
     "EsdfServer", "EsdfClient", "DepthSender", "LiveWorld", "NoGuidance"]

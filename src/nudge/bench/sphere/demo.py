@@ -1,0 +1,64 @@
+"""``nudge demo``: the shipped sphere-manifold policy with and without NUDGE.
+
+A handful of episodes of the default scene (the benchmark's task, seed 1): the
+policy plans 16-step joint-delta chunks with DDIM in 10 steps; unguided, its arm
+sweeps through the box; with NUDGE (rho = 0.07, kappa calibrated on a separate set
+of episodes) the same policy, the same noise and the same episodes avoid it. Prints a
+table and writes ``demo_paths.png`` and ``demo_denoising.png``. About 10 s on a CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from ..contact import BoxContactChecker
+from ..report import markdown_table
+from .methods import Nudge, Vanilla
+from .policy import load_pretrained
+from .rollout import evaluate, rollout
+from .run import _COLS, calibrate
+from .task import make_episodes
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--episodes", type=int, default=16)
+    p.add_argument("--rho", type=float, default=0.07)
+    p.add_argument("--out", type=Path, default=Path("out/demo"))
+    p.add_argument("--no-figures", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    policy = load_pretrained()
+    task, robot = policy.task, policy.robot
+    checker = BoxContactChecker()
+    episodes = make_episodes(robot, task, args.episodes, seed=1, checker=checker)
+    cal = calibrate(policy, make_episodes(robot, task, args.episodes, seed=2, checker=checker))
+    print(f"{args.episodes} episodes of the sphere-manifold task; kappa = {cal.kappa:.4g} "
+          f"(calibrated on {args.episodes} other episodes)", file=sys.stderr)
+    record = {"methods": {}, "n_episodes": args.episodes, "kappa": cal.kappa, "d_safe": 0.02}
+    tcp, contact, qs = {}, {}, {}
+    for m in (Vanilla(policy), Nudge(policy, args.rho, cal.kappa)):
+        res = rollout(m, episodes, task, robot, seed=0, progress=False)
+        ev = evaluate(res, episodes, task, robot, checker)
+        record["methods"][m.name] = {"summary": ev["summary"], "per_episode": ev["per_episode"]}
+        tcp[m.name], contact[m.name], qs[m.name] = ev["tcp"], ev["contact"], res.q
+    rows = [{"method": k, **{a: round(b, 1) for a, b in v["summary"].items()}} for k, v in record["methods"].items()]
+    print(markdown_table(rows, _COLS, floats="{:.1f}"))
+    if not args.no_figures:
+        from .figures import denoising_figure, paths_figure
+
+        args.out.mkdir(parents=True, exist_ok=True)
+        paths_figure(record, tcp, contact, episodes, task, args.out / "demo_paths.png", k=3)
+        denoising_figure(policy, episodes, record, args.out / "demo_denoising.png", rho=args.rho, q_vanilla=qs["Vanilla"])
+        print(f"wrote {args.out / 'demo_paths.png'} and {args.out / 'demo_denoising.png'}", file=sys.stderr)
+    print(f"done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return 0

@@ -1,0 +1,132 @@
+"""The methods the sphere benchmark compares, as :class:`~nudge.bench.sphere.rollout.Planner` s.
+
+``Vanilla`` samples the policy unguided; ``Nudge`` samples it with a :class:`nudge.Guide`
+(whole-body spheres, the episode's box, constant ``rho`` on every denoising step).
+The baselines of SPEC section 6 are in :mod:`nudge.baselines` and are wrapped here the
+same way.
+"""
+
+from __future__ import annotations
+
+import torch
+
+import nudge
+from nudge.baselines import PostProjection, SafetyFilter, omniguide_style
+from nudge.world import BoxPerRow
+
+from .policy import SpherePolicy
+from .task import Episodes
+
+__all__ = ["Vanilla", "Nudge", "PostProjected", "OmniGuideStyle", "RailStyle", "episode_world", "calibration_kappa"]
+
+
+def episode_world(episodes: Episodes) -> BoxPerRow:
+    """Each episode's box as one per-row SDF (float64 masters)."""
+    return BoxPerRow(episodes.box_center, episodes.box_half)
+
+
+class Vanilla:
+    """The unguided policy."""
+
+    name = "Vanilla"
+
+    def __init__(self, policy: SpherePolicy) -> None:
+        self.policy = policy
+
+    def reset(self, episodes: Episodes) -> None:
+        pass
+
+    def plan(self, q, p_goal, noise):
+        return self.policy.deltas(self.policy.sample(q, p_goal, noise=noise))
+
+
+class Nudge:
+    """NUDGE: the guided DDIM sampler with ``rho`` fixed across the 10 denoising steps.
+
+    Args:
+        policy: the benchmark policy.
+        rho: normalized guidance scale in [0, 1).
+        kappa: calibration factor (``nudge.calibrate_kappa`` on the calibration episodes).
+        d_safe: safety margin of the hinge (metres).
+        spheres: which sphere subset of the Panda guides (default "arm_hand": every
+            moving link; the base spheres cannot move).
+    """
+
+    def __init__(self, policy: SpherePolicy, rho: float, kappa: float, d_safe: float = 0.02,
+                 spheres: str = "arm_hand", schedule="all") -> None:
+        self.policy, self.rho, self.kappa, self.d_safe, self.schedule = policy, rho, kappa, d_safe, schedule
+        self.robot = policy.robot.with_spheres(spheres)
+        self.name = f"NUDGE rho={rho:g}"
+        self.guide = None
+
+    def reset(self, episodes: Episodes) -> None:
+        cost = nudge.CollisionCost(self.robot, episode_world(episodes), d_safe=self.d_safe)
+        self.guide = nudge.Guide(cost, self.policy.decoder(), rho=self.rho, kappa=self.kappa, schedule=self.schedule)
+
+    def plan(self, q, p_goal, noise):
+        return self.policy.deltas(self.policy.sample(q, p_goal, guide=self.guide, noise=noise))
+
+
+class PostProjected:
+    """Post-Projection: the unguided chunk, its joints then projected out of collision."""
+
+    name = "Post-Projection"
+
+    def __init__(self, policy: SpherePolicy, d_safe: float = 0.02, steps: int = 100, lr: float = 1.0,
+                 spheres: str = "arm_hand") -> None:
+        self.policy, self.d_safe, self.steps, self.lr = policy, d_safe, steps, lr
+        self.robot = policy.robot.with_spheres(spheres)
+
+    def reset(self, episodes: Episodes) -> None:
+        cost = nudge.CollisionCost(self.robot, episode_world(episodes), d_safe=self.d_safe)
+        self.proj = PostProjection(cost, steps=self.steps, lr=self.lr)
+
+    def plan(self, q, p_goal, noise):
+        q_traj = self.policy.decoder()(self.policy.sample(q, p_goal, noise=noise), q)[0]
+        q_proj = self.proj.project(q_traj)
+        return torch.diff(torch.cat([q[:, None], q_proj], dim=1), dim=1)
+
+
+class OmniGuideStyle:
+    """OmniGuide-style guidance: EEF + four wrist probe points (:func:`nudge.baselines.omniguide_style`)."""
+
+    name = "OmniGuide-style"
+
+    def __init__(self, policy: SpherePolicy, scale: float = 0.4) -> None:
+        self.policy, self.scale = policy, scale
+
+    def reset(self, episodes: Episodes) -> None:
+        self.guide = omniguide_style(self.policy.robot, episode_world(episodes), self.policy.decoder(), scale=self.scale)
+
+    def plan(self, q, p_goal, noise):
+        return self.policy.deltas(self.policy.sample(q, p_goal, guide=self.guide, noise=noise))
+
+
+class RailStyle:
+    """RAIL-style safety filter: unsafe chunks replaced by the last safe plan's tail, then a hold."""
+
+    name = "RAIL-style"
+
+    def __init__(self, policy: SpherePolicy, margin: float = 0.01, spheres: str = "arm_hand") -> None:
+        self.policy, self.margin = policy, margin
+        self.robot = policy.robot.with_spheres(spheres)
+
+    def reset(self, episodes: Episodes) -> None:
+        self.filter = SafetyFilter(self.robot, episode_world(episodes), margin=self.margin)
+        self.executed = 0
+        self.rejected = 0
+
+    def plan(self, q, p_goal, noise):
+        q_traj = self.policy.decoder()(self.policy.sample(q, p_goal, noise=noise), q)[0]
+        out, safe = self.filter.filter(q_traj, q, self.executed)
+        self.executed = self.policy.task.exec_steps
+        self.rejected += int((~safe).sum())
+        return torch.diff(torch.cat([q[:, None], out], dim=1), dim=1)
+
+
+def calibration_kappa(policy: SpherePolicy, episodes: Episodes, seed: int = 0, d_safe: float = 0.02) -> float:
+    """``kappa`` = median nonzero l_inf guidance-gradient norm of unguided chunks on ``episodes``."""
+    A = policy.sample(episodes.q_start.float(), episodes.p_goal.float(),
+                      generator=torch.Generator().manual_seed(seed))
+    cost = nudge.CollisionCost(policy.robot, episode_world(episodes), d_safe=d_safe)
+    return nudge.calibrate_kappa(cost, policy.decoder(), A, episodes.q_start.float()).kappa

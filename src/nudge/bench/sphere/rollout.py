@@ -1,0 +1,106 @@
+"""Batched closed-loop rollouts of the kinematic Panda and the benchmark's metrics.
+
+All ``E`` episodes advance together: every ``exec_steps = 8`` control steps the planner
+is asked for a chunk of ``H = 16`` joint deltas for every episode at once, and the first
+8 are executed (``q_{t+1} = clip(q_t + delta_q, limits)``) for ``max_steps = 72`` steps.
+The initial noise of each replan comes from one generator seeded per run, drawn in the
+same order for every method, so all methods see identical starts, goals, boxes and noise.
+
+Metrics (SPEC section 7), over control steps ``1..T``:
+
+* Reach: final joint distance to the goal ``||q_T - q_goal|| < 0.3`` rad.
+* Coll. Ep.: episodes with contact at any step (:class:`~nudge.bench.contact.BoxContactChecker`,
+  Bullet on the collision meshes). Coll. Rate: steps in contact, over all steps.
+* Success: reach and no contact.
+* On-Sphere: steps with the TCP within 5 cm of the sphere surface. Sphere Err.: mean
+  TCP distance to the surface (cm).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import torch
+from tqdm import tqdm
+
+from .task import Episodes, SphereTask
+
+__all__ = ["Planner", "Rollout", "rollout", "evaluate", "METRICS"]
+
+METRICS = ("success", "reach", "coll_ep", "coll_rate", "on_sphere", "sphere_err_cm")
+
+
+class Planner(Protocol):
+    """A method under test: joint-delta chunks for all episodes at once."""
+
+    name: str
+
+    def reset(self, episodes: Episodes) -> None: ...
+
+    def plan(self, q: torch.Tensor, p_goal: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """``q [E, 7]``, ``p_goal [E, 3]``, initial noise ``[E, H, 7]`` -> deltas ``[E, H, 7]`` (radians)."""
+        ...
+
+
+@dataclass
+class Rollout:
+    """Joints ``q [E, T + 1, 7]`` (row 0 the start) and every chunk planned ``chunks [R, E, H, 7]``."""
+
+    q: torch.Tensor
+    chunks: torch.Tensor
+
+
+def rollout(planner: Planner, episodes: Episodes, task: SphereTask, robot, seed: int = 0,
+            progress: bool = True) -> Rollout:
+    """Run ``planner`` on every episode for ``task.max_steps`` control steps."""
+    E, H = len(episodes), task.horizon
+    lo, hi = robot.lower_limits.float(), robot.upper_limits.float()
+    gen = torch.Generator().manual_seed(seed)
+    q = episodes.q_start.float().clone()
+    goal = episodes.p_goal.float()
+    planner.reset(episodes)
+    qs, chunks = [q.clone()], []
+    n_plans = -(-task.max_steps // task.exec_steps)
+    bar = tqdm(total=n_plans, desc=getattr(planner, "name", "planner"), unit="plan", disable=not progress, leave=False)
+    for step in range(task.max_steps):
+        if step % task.exec_steps == 0:
+            noise = torch.randn(E, H, robot.n_q, generator=gen)
+            chunk = planner.plan(q, goal, noise).float()
+            chunks.append(chunk)
+            bar.update(1)
+        q = torch.minimum(torch.maximum(q + chunk[:, step % task.exec_steps], lo), hi)
+        qs.append(q.clone())
+    bar.close()
+    return Rollout(torch.stack(qs, dim=1), torch.stack(chunks))
+
+
+def evaluate(result: Rollout, episodes: Episodes, task: SphereTask, robot, checker) -> dict:
+    """Per-episode records and the summary metrics of SPEC section 7.
+
+    Returns ``{"summary": {metric: value}, "per_episode": {...lists...}}``; percentages
+    are in percent, the sphere error in cm.
+    """
+    q = result.q[:, 1:].double()                                           # steps 1..T
+    contact = checker.in_contact(q, episodes.box_center, episodes.box_half)  # [E, T]
+    p = robot.ee_pose(q)[..., :3, 3]
+    err = task.sphere_error(p)                                             # [E, T] metres
+    final_dist = (result.q[:, -1].double() - episodes.q_goal).norm(dim=-1)
+    reach = final_dist < task.reach_tol
+    coll = contact.any(dim=1)
+    success = reach & ~coll
+    summary = {
+        "success": 100.0 * float(success.double().mean()),
+        "reach": 100.0 * float(reach.double().mean()),
+        "coll_ep": 100.0 * float(coll.double().mean()),
+        "coll_rate": 100.0 * float(contact.double().mean()),
+        "on_sphere": 100.0 * float((err < task.on_sphere_tol).double().mean()),
+        "sphere_err_cm": 100.0 * float(err.mean()),
+    }
+    per_episode = {
+        "success": success.tolist(), "reach": reach.tolist(), "collided": coll.tolist(),
+        "contact_steps": contact.sum(1).tolist(), "final_joint_dist": final_dist.tolist(),
+        "mean_sphere_err_cm": (100 * err.mean(1)).tolist(),
+        "first_contact": [int(torch.nonzero(c)[0]) + 1 if c.any() else None for c in contact],
+    }
+    return {"summary": summary, "per_episode": per_episode, "contact": contact, "tcp": p}

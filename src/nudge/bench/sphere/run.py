@@ -1,0 +1,166 @@
+"""``nudge bench sphere``: every method on the same 200 episodes, the paper's table, figures.
+
+One command reproduces the committed results (fixed seeds; the contact checker and the
+rollouts are deterministic on a CPU)::
+
+    nudge bench sphere --out benchmarks/results/sphere
+
+writes ``sphere.md`` (our table beside the paper's), ``sphere.json`` (every number,
+per-episode records, seeds, kappa, machine), ``sphere_paths.png`` (TCP paths of a few
+episodes per method), ``sphere_metrics.png`` (the metrics as bars) and
+``sphere_denoising.png`` (one chunk's clean estimates across the 10 denoising steps,
+unguided beside guided). ``--quick`` runs 8 episodes for CI.
+
+Seeds: test episodes ``seed`` (default 1), calibration episodes ``calib_seed`` (2,
+disjoint from the test set), sampler noise ``noise_seed`` (0, identical for every
+method). ``kappa`` is the median non-zero l_inf guidance-gradient norm over every chunk
+the unguided policy plans on the calibration episodes (SPEC section 3).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+
+import nudge
+
+from ..contact import BoxContactChecker
+from ..report import machine_info, markdown_table
+from .methods import Nudge, OmniGuideStyle, PostProjected, RailStyle, Vanilla, episode_world
+from .policy import SpherePolicy, load_pretrained
+from .rollout import METRICS, rollout, evaluate
+from .task import Episodes, make_episodes
+
+__all__ = ["PAPER", "calibrate", "run_benchmark", "add_arguments", "run"]
+
+# The paper's Table "Sphere-manifold results" (SPEC section 7).
+PAPER = {
+    "Vanilla": (37.0, 82.0, 54.0, 16.4, 84.3, 2.78),
+    "Post-Projection": (25.0, 29.0, 14.5, 4.7, 56.4, 4.84),
+    "OmniGuide-style": (39.0, 81.0, 52.0, 15.98, 84.9, 2.71),
+    "RAIL-style": (37.5, 37.5, 0.0, 0.0, 82.9, 2.73),
+    "NUDGE rho=0.01": (42.0, 73.0, 47.0, 13.8, 80.5, 3.00),
+    "NUDGE rho=0.04": (66.5, 73.0, 10.0, 0.91, 83.6, 2.86),
+    "NUDGE rho=0.07": (71.5, 73.5, 2.5, 0.21, 83.0, 2.87),
+}
+_COLS = [("Method", "method"), ("Success %", "success"), ("Reach %", "reach"), ("Coll. Ep. %", "coll_ep"),
+         ("Coll. Rate %", "coll_rate"), ("On-Sphere %", "on_sphere"), ("Sphere Err. (cm)", "sphere_err_cm")]
+
+
+def calibrate(policy: SpherePolicy, episodes: Episodes, noise_seed: int = 0, d_safe: float = 0.02,
+              progress: bool = False) -> nudge.KappaCalibration:
+    """kappa from every chunk the unguided policy plans along its rollouts of ``episodes``."""
+    task, robot = policy.task, policy.robot
+    res = rollout(Vanilla(policy), episodes, task, robot, seed=noise_seed, progress=progress)
+    R, E = res.chunks.shape[:2]
+    A = policy.normalizer.normalize(res.chunks).reshape(R * E, task.horizon, robot.n_q)
+    q_t = res.q[:, ::task.exec_steps][:, :R].transpose(0, 1).reshape(R * E, robot.n_q)
+    world = nudge.world.BoxPerRow(episodes.box_center.repeat(R, 1), episodes.box_half.repeat(R, 1))
+    cost = nudge.CollisionCost(robot.with_spheres("arm_hand"), world, d_safe=d_safe)
+    meta = {"episodes": E, "chunks": R * E, "seed": episodes.seed, "noise_seed": noise_seed, "d_safe": d_safe}
+    return nudge.calibrate_kappa(cost, policy.decoder(), A, q_t, meta=meta)
+
+
+def methods(policy: SpherePolicy, kappa: float, rhos=(0.01, 0.04, 0.07), d_safe: float = 0.02) -> list:
+    return [Vanilla(policy), PostProjected(policy, d_safe=d_safe), OmniGuideStyle(policy), RailStyle(policy)] + \
+        [Nudge(policy, rho, kappa, d_safe=d_safe) for rho in rhos]
+
+
+def run_benchmark(policy: SpherePolicy, n_episodes: int = 200, n_calib: int = 50, seed: int = 1,
+                  calib_seed: int = 2, noise_seed: int = 0, rhos=(0.01, 0.04, 0.07), d_safe: float = 0.02,
+                  progress: bool = True) -> dict:
+    """Run every method; returns the record that :func:`write` saves."""
+    task, robot = policy.task, policy.robot
+    checker = BoxContactChecker()
+    episodes = make_episodes(robot, task, n_episodes, seed, checker=checker)
+    calib = make_episodes(robot, task, n_calib, calib_seed, checker=checker)
+    cal = calibrate(policy, calib, noise_seed, d_safe)
+    record = {"task": {k: v for k, v in asdict(task).items() if k != "ik"},
+              "seeds": {"episodes": seed, "calibration": calib_seed, "noise": noise_seed},
+              "n_episodes": n_episodes, "n_calibration": n_calib, "kappa": cal.kappa, "kappa_meta": cal.meta,
+              "d_safe": d_safe, "policy": getattr(policy, "info", {}), "methods": {}, "timing_s": {}}
+    record["_tcp"], record["_contact"], record["_q"] = {}, {}, {}
+    for m in methods(policy, cal.kappa, rhos, d_safe):
+        t0 = time.perf_counter()
+        res = rollout(m, episodes, task, robot, seed=noise_seed, progress=progress)
+        ev = evaluate(res, episodes, task, robot, checker)
+        record["timing_s"][m.name] = round(time.perf_counter() - t0, 2)
+        extra = {"w": m.guide.weights} if isinstance(m, Nudge) else {}
+        if isinstance(m, RailStyle):
+            extra = {"rejected_chunks": m.rejected}
+        record["methods"][m.name] = {"summary": ev["summary"], "per_episode": ev["per_episode"], **extra}
+        record["_tcp"][m.name], record["_contact"][m.name], record["_q"][m.name] = ev["tcp"], ev["contact"], res.q
+        if progress:
+            s = ev["summary"]
+            print(f"  {m.name:18s} success {s['success']:5.1f}%  reach {s['reach']:5.1f}%  coll.ep {s['coll_ep']:5.1f}%  "
+                  f"sphere err {s['sphere_err_cm']:.2f} cm  ({record['timing_s'][m.name]:.1f} s)", file=sys.stderr)
+    record["_episodes"] = episodes
+    return record
+
+
+def table(record: dict) -> str:
+    rows = [{"method": name, **{k: round(v, 2) for k, v in m["summary"].items()}} for name, m in record["methods"].items()]
+    return markdown_table(rows, _COLS, floats="{:.2f}")
+
+
+def paper_table() -> str:
+    rows = [{"method": k, **dict(zip(METRICS, v))} for k, v in PAPER.items()]
+    return markdown_table(rows, _COLS, floats="{:.2f}")
+
+
+def write(record: dict, out: Path, command: str, policy: SpherePolicy, figures: bool = True) -> None:
+    """``sphere.json``, ``sphere.md`` and the figures into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    tcp, contact, qs, episodes = (record.pop(k) for k in ("_tcp", "_contact", "_q", "_episodes"))
+    record["command"], record["machine"] = command, machine_info()
+    (out / "sphere.json").write_text(json.dumps(record, indent=1) + "\n")
+    m = record["machine"]
+    md = (f"# Sphere-manifold benchmark\n\nCommand: `{command}`  \n"
+          f"Machine: {m['cpu']} ({m['logical_cores']} logical cores), {m['os']}, Python {m['python']}, "
+          f"torch {m['torch']}, {m['date']}  \n"
+          f"{record['n_episodes']} test episodes (seed {record['seeds']['episodes']}), kappa = {record['kappa']:.4g} "
+          f"from {record['n_calibration']} calibration episodes (seed {record['seeds']['calibration']}), "
+          f"d_safe = {record['d_safe']} m.\n\n"
+          f"<!-- results:sphere -->\n{table(record)}\n<!-- /results:sphere -->\n\n"
+          f"The paper's table (its policy, its task details):\n\n{paper_table()}\n\n"
+          f"Wall time per method (rollout + contact check): "
+          + ", ".join(f"{k} {v:.1f} s" for k, v in record["timing_s"].items()) + "\n")
+    (out / "sphere.md").write_text(md)
+    if figures:
+        from .figures import denoising_figure, metrics_figure, paths_figure
+
+        paths_figure(record, tcp, contact, episodes, policy.task, out / "sphere_paths.png")
+        metrics_figure(record, PAPER, out / "sphere_metrics.png")
+        denoising_figure(policy, episodes, record, out / "sphere_denoising.png", q_vanilla=qs["Vanilla"])
+    print(f"wrote {out}/sphere.json, sphere.md and figures", file=sys.stderr)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=Path("out/sphere"), help="output folder (default out/sphere)")
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--calibration", type=int, default=50, help="calibration episodes for kappa")
+    p.add_argument("--seed", type=int, default=1, help="test-episode seed")
+    p.add_argument("--policy", type=Path, default=None, help="checkpoint (default: the shipped one)")
+    p.add_argument("--quick", action="store_true", help="8 episodes, 8 calibration episodes (CI)")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--threads", type=int, default=1)
+
+
+def run(args: argparse.Namespace) -> int:
+    torch.set_num_threads(args.threads)
+    policy = SpherePolicy.load(args.policy) if args.policy else load_pretrained()
+    n, nc = (8, 8) if args.quick else (args.episodes, args.calibration)
+    t0 = time.perf_counter()
+    record = run_benchmark(policy, n, nc, seed=args.seed)
+    record["total_time_s"] = round(time.perf_counter() - t0, 1)
+    command = "nudge bench sphere" + (" --quick" if args.quick else "") + \
+        ("" if args.episodes == 200 or args.quick else f" --episodes {args.episodes}")
+    write(record, args.out, command, policy, figures=not args.no_figures)
+    print(table(record))
+    return 0

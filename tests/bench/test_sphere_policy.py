@@ -1,0 +1,171 @@
+"""The sphere policy: training (tiny quick mode), checkpoints, guided sampling, rollouts, metrics,
+and the shipped checkpoint's acceptance numbers (SPEC section 7, issue acceptance)."""
+
+import json
+
+import pytest
+import torch
+
+import nudge
+from nudge.bench.contact import BoxContactChecker
+from nudge.bench.sphere.demos import generate_demos
+from nudge.bench.sphere.methods import Nudge, Vanilla
+from nudge.bench.sphere.policy import SpherePolicy, load_pretrained, pretrained_path
+from nudge.bench.sphere.rollout import Rollout, evaluate, rollout
+from nudge.bench.sphere.task import SphereTask, make_episodes, solve_paths
+from nudge.bench.sphere.train import TrainConfig, build_dataset, train
+
+TASK = SphereTask()
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return nudge.load_robot("panda")
+
+
+@pytest.fixture(scope="module")
+def checker():
+    return BoxContactChecker()
+
+
+@pytest.fixture(scope="module")
+def tiny(robot, tmp_path_factory):
+    out = tmp_path_factory.mktemp("train") / "p.safetensors"
+    demos = generate_demos(robot, TASK, n=32, seed=1, progress=False)
+    cfg = TrainConfig(steps=60, batch=64, hidden=32, depth=1, warmup=5, threads=1, save_every=30)
+    return train(robot, demos, out, cfg, progress=False), out, demos
+
+
+def test_dataset_windows_hold_at_the_goal(robot):
+    demos = generate_demos(robot, TASK, n=3, seed=2, progress=False)
+    q, g, dq = build_dataset(robot, demos, 16, hold=8)
+    n = [len(demos.path(i)) - 1 for i in range(3)]
+    assert q.shape[0] == sum(k + 1 + 8 for k in n) and dq.shape[1:] == (16, 7)
+    path = torch.as_tensor(demos.path(0))
+    torch.testing.assert_close(q[0] + dq[0].sum(0), path[16])               # the window sums to q_{t+16}
+    last = n[0] + 8                                                           # the final held state of path 0
+    assert torch.equal(dq[last], torch.zeros(16, 7)) and torch.equal(q[last], path[-1])
+
+
+def test_training_writes_checkpoint_log_and_curve(tiny):
+    policy, out, _ = tiny
+    rows = [json.loads(line) for line in open(out.with_suffix(".log.jsonl"))]
+    losses = [r["loss"] for r in rows if "loss" in r]
+    assert len(losses) == 0 or losses[-1] < 1.0
+    assert out.with_suffix(".loss.png").stat().st_size > 1000
+    back = SpherePolicy.load(out)
+    assert back.info["steps_done"] == 60 and back.task == TASK
+    x = torch.randn(4, 16, 7)
+    t = torch.tensor([0, 10, 50, 99])
+    c = torch.randn(4, 16)
+    torch.testing.assert_close(back.net(x, t, c), policy.net(x, t, c), atol=0, rtol=0)
+
+
+def test_initial_loss_is_one_and_training_lowers_it(robot, tmp_path):
+    demos = generate_demos(robot, TASK, n=16, seed=3, progress=False)
+    cfg = TrainConfig(steps=300, batch=128, hidden=64, depth=1, warmup=10, threads=1, lr=1e-3, save_every=1000)
+    train(robot, demos, tmp_path / "p.safetensors", cfg, progress=False)
+    rows = [json.loads(line) for line in open(tmp_path / "p.log.jsonl") if '"step"' in line]
+    assert rows[0]["loss"] > 0.5 and rows[-1]["loss"] < 0.75 * rows[0]["loss"]
+
+
+def test_weight_zero_reproduces_the_unguided_sampler_exactly(tiny, robot):
+    policy = tiny[0]
+    ep = make_episodes(robot, TASK, 4, seed=5)
+    world = nudge.world.BoxPerRow(ep.box_center, ep.box_half)
+    guide = nudge.Guide(nudge.CollisionCost(robot, world), policy.decoder(), w=0.0)
+    noise = torch.randn(4, 16, 7, generator=torch.Generator().manual_seed(0))
+    a = policy.sample(ep.q_start.float(), ep.p_goal.float(), noise=noise)
+    b = policy.sample(ep.q_start.float(), ep.p_goal.float(), guide=guide, noise=noise)
+    assert torch.equal(a, b)
+    assert torch.equal(policy.deltas(a), Nudge(policy, 0.0, 1.0).policy.deltas(a))
+
+
+def test_missing_checkpoint_says_how_to_train(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nudge bench sphere-train"):
+        SpherePolicy.load(tmp_path / "none.safetensors")
+
+
+class _Replay:
+    """A planner that replays given joint paths (to test the rollout loop and the metrics)."""
+
+    name = "replay"
+
+    def __init__(self, paths):
+        self.paths, self.t = paths, 0
+
+    def reset(self, episodes):
+        self.t = 0
+
+    def plan(self, q, p_goal, noise):
+        H = noise.shape[1]
+        idx = torch.arange(self.t, self.t + H + 1).clamp(max=self.paths.shape[1] - 1)
+        seg = self.paths[:, idx].float()
+        self.t += TASK.exec_steps
+        return seg[:, 1:] - seg[:, :-1]
+
+
+def test_replayed_demonstrations_score_perfectly_and_boxes_on_the_path_are_contacts(robot, checker):
+    ep = make_episodes(robot, TASK, 6, seed=9, boxes=False)
+    gen = torch.Generator().manual_seed(9)
+    from nudge.bench.sphere.task import sample_directions
+    d0, d1 = sample_directions(TASK, 14, gen)
+    q, _, ok = solve_paths(robot, TASK, d0, d1)
+    q = q[ok][:6]
+    res = rollout(_Replay(q), ep, TASK, robot, progress=False)
+    torch.testing.assert_close(res.q[:, :q.shape[1]].double(), q, atol=1e-5, rtol=0)
+    m = evaluate(res, ep, TASK, robot, checker)["summary"]
+    assert m["reach"] == 100.0 and m["success"] == 100.0 and m["on_sphere"] == 100.0
+    assert m["sphere_err_cm"] < 0.05 and m["coll_ep"] == 0.0
+    # put a box on the TCP of episode 0 at step 10: that episode now collides there
+    ep.box_center[0] = robot.ee_pose(res.q[0, 10].double())[:3, 3]
+    ep.box_half[0] = 0.03
+    out = evaluate(res, ep, TASK, robot, checker)
+    assert out["per_episode"]["collided"][0] and not any(out["per_episode"]["collided"][1:])
+    assert out["per_episode"]["first_contact"][0] <= 10
+    assert out["summary"]["success"] == pytest.approx(500 / 6)
+
+
+def test_rollout_clips_to_joint_limits(robot):
+    class Push:
+        name = "push"
+
+        def reset(self, e):
+            pass
+
+        def plan(self, q, g, noise):
+            return torch.full_like(noise, 0.5)
+
+    ep = make_episodes(robot, TASK, 2, seed=1, boxes=False)
+    res = rollout(Push(), ep, TASK, robot, progress=False)
+    assert torch.equal(res.q[:, -1], robot.upper_limits.float().expand(2, 7))
+    assert res.chunks.shape == (9, 2, 16, 7)
+
+
+# ---- the shipped checkpoint ---------------------------------------------------------------
+def test_shipped_checkpoint_is_small_and_loads():
+    assert pretrained_path().stat().st_size <= 20 * 2 ** 20
+    policy = load_pretrained()
+    assert policy.info["num_demos"] == 21_760 and policy.task == TASK
+
+
+def test_shipped_policy_obstacle_free_acceptance(robot, checker):
+    """200 obstacle-free test episodes, unguided: reach >= 80%, on-sphere >= 85%, error <= 3 cm."""
+    policy = load_pretrained(robot)
+    ep = make_episodes(robot, TASK, 200, seed=1, boxes=False)
+    m = evaluate(rollout(Vanilla(policy), ep, TASK, robot, progress=False), ep, TASK, robot, checker)["summary"]
+    assert m["reach"] >= 80.0 and m["on_sphere"] >= 85.0 and m["sphere_err_cm"] <= 3.0, m
+
+
+def test_shipped_policy_collides_with_the_benchmark_boxes_and_nudge_reduces_it(robot, checker):
+    """With the benchmark's boxes, unguided collision episodes lie in [40%, 70%]; NUDGE lowers them."""
+    policy = load_pretrained(robot)
+    ep = make_episodes(robot, TASK, 200, seed=1, checker=checker)
+    m = evaluate(rollout(Vanilla(policy), ep, TASK, robot, progress=False), ep, TASK, robot, checker)["summary"]
+    assert 40.0 <= m["coll_ep"] <= 70.0, m
+    sub = ep.subset(60)
+    base = evaluate(rollout(Vanilla(policy), sub, TASK, robot, progress=False), sub, TASK, robot, checker)["summary"]
+    from nudge.bench.sphere.run import calibrate
+    kappa = calibrate(policy, make_episodes(robot, TASK, 20, seed=2, checker=checker)).kappa
+    g = evaluate(rollout(Nudge(policy, 0.07, kappa), sub, TASK, robot, progress=False), sub, TASK, robot, checker)
+    assert g["summary"]["coll_ep"] < 0.5 * base["coll_ep"], (base, g["summary"])
