@@ -11,7 +11,7 @@ from nudge.bench.contact import BoxContactChecker
 from nudge.bench.sphere.demos import generate_demos
 from nudge.bench.sphere.methods import Nudge, Vanilla
 from nudge.bench.sphere.policy import SpherePolicy, load_pretrained, pretrained_path
-from nudge.bench.sphere.rollout import Rollout, evaluate, rollout
+from nudge.bench.sphere.rollout import evaluate, rollout
 from nudge.bench.sphere.task import SphereTask, make_episodes, solve_paths
 from nudge.bench.sphere.train import TrainConfig, build_dataset, train
 

@@ -32,7 +32,7 @@ import nudge
 
 from ..contact import BoxContactChecker
 from ..report import machine_info, markdown_table
-from .methods import Nudge, OmniGuideStyle, PostProjected, RailStyle, Vanilla, episode_world
+from .methods import Nudge, OmniGuideStyle, PostProjected, RailStyle, Vanilla
 from .policy import SpherePolicy, load_pretrained
 from .rollout import METRICS, rollout, evaluate
 from .task import Episodes, make_episodes
