@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Install nudge and run the demo (prints a table, writes a figure under out/).
+# Install nudge and run the demo: the shipped sphere-manifold policy with and without NUDGE
+# (prints a table, writes figures under out/demo/).
 set -euo pipefail
 source "$(dirname "$0")/_env.sh" benchmarks
-python examples/quickstart.py --out out/quickstart.png
+nudge demo --out out/demo

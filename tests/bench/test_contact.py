@@ -49,7 +49,11 @@ def test_touching_separated_penetrating(checker, gap, contact):
     q = Q.expand(1, 1, 7)
     d = float(checker.distance(q, center, h, max_distance=0.05))
     assert d == pytest.approx(gap, abs=1e-5 + 0.1 * abs(gap))
-    assert bool(checker.in_contact(q, center, h)) is contact
+    hit = checker.in_contact(q, center, h)
+    assert bool(hit) is contact
+    links = checker.touching_links(q, center, h, hit)[0]
+    nearest = checker.client.getJointInfo(checker.robot, pt[3])[12].decode()  # the link Bullet found closest
+    assert (nearest in links) if contact else links == []
 
 
 def test_batched_equals_one_by_one(checker, gen):

@@ -49,7 +49,7 @@ def add_bench(sub) -> None:
     p = bsub.add_parser("sphere-train", help="train the sphere-manifold diffusion policy (DDPM)")
     p.add_argument("--demos", type=Path, default=Path("data/sphere_demos.npz"))
     p.add_argument("--out", type=Path, default=Path("data/sphere_policy.safetensors"))
-    p.add_argument("--steps", type=int, default=40_000)
+    p.add_argument("--steps", type=int, default=30_000)
     p.add_argument("--batch", type=int, default=512)
     p.add_argument("--hidden", type=int, default=512)
     p.add_argument("--depth", type=int, default=4)

@@ -7,7 +7,7 @@ headless Bullet instance and asks Bullet's own closest-point query for the signe
 distance between every robot link and a box. The fingers are held open at
 ``finger_width`` each.
 
-Install with ``pip install "nudge-robotics[bench]"`` (pybullet).
+Install with ``pip install "nudge-robotics[benchmarks]"`` (pybullet).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def _pybullet():
         import pybullet_data
         from pybullet_utils import bullet_client
     except ImportError as e:  # pragma: no cover - exercised only without the extra
-        raise ImportError('the contact checker needs pybullet: pip install "nudge-robotics[bench]"') from e
+        raise ImportError('the contact checker needs pybullet: pip install "nudge-robotics[benchmarks]"') from e
     return pybullet, pybullet_data, bullet_client
 
 
@@ -98,6 +98,26 @@ class BoxContactChecker:
                     out[e, t] = self.body_distance(box, max_distance)
             finally:
                 self.remove(box)
+        return out
+
+    def touching_links(self, q: torch.Tensor, center: torch.Tensor, half: torch.Tensor,
+                       contact: torch.Tensor) -> list[list[str]]:
+        """For each episode, the robot links that touch its box at the steps where ``contact [E, T]`` is True."""
+        names = {v: k for k, v in self.link_index.items()}
+        out = []
+        for e in range(q.shape[0]):
+            links: set[str] = set()
+            steps = torch.nonzero(contact[e]).flatten().tolist()
+            if steps:
+                box = self.add_box(center[e], half[e])
+                try:
+                    for t in steps:
+                        self.set_q(q[e, t])
+                        links |= {names[pt[3]] for pt in self.client.getClosestPoints(self.robot, box, distance=CONTACT_TOL)
+                                  if pt[8] <= CONTACT_TOL}
+                finally:
+                    self.remove(box)
+            out.append(sorted(links))
         return out
 
     def in_contact(self, q: torch.Tensor, center: torch.Tensor, half: torch.Tensor) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""Figures of the sphere benchmark (matplotlib, extra ``bench``).
+"""Figures of the sphere benchmark (matplotlib, extra ``benchmarks``).
 
 * :func:`paths_figure`: TCP paths of a few episodes per method, with the box and the sphere.
 * :func:`metrics_figure`: every metric as bars, ours beside the paper's.
@@ -86,7 +86,7 @@ def paths_figure(record: dict, tcp: dict, contact: dict, episodes: Episodes, tas
             _style(ax, task)
             if row == 0:
                 ax.set_title(name, fontsize=9)
-    fig.suptitle("TCP paths (blue; red = robot in contact; black = start, green star = goal) with the box", fontsize=10)
+    fig.suptitle("TCP paths (red: robot touching the box; dot: start; star: goal)", fontsize=10)
     fig.tight_layout()
     fig.savefig(png, dpi=90)
     plt.close(fig)

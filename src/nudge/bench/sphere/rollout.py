@@ -102,5 +102,6 @@ def evaluate(result: Rollout, episodes: Episodes, task: SphereTask, robot, check
         "contact_steps": contact.sum(1).tolist(), "final_joint_dist": final_dist.tolist(),
         "mean_sphere_err_cm": (100 * err.mean(1)).tolist(),
         "first_contact": [int(torch.nonzero(c)[0]) + 1 if c.any() else None for c in contact],
+        "touching_links": checker.touching_links(q, episodes.box_center, episodes.box_half, contact),
     }
     return {"summary": summary, "per_episode": per_episode, "contact": contact, "tcp": p}

@@ -3,7 +3,7 @@
 One command reproduces the committed results (fixed seeds; the contact checker and the
 rollouts are deterministic on a CPU)::
 
-    nudge bench sphere --out benchmarks/results/sphere
+    nudge bench sphere --out benchmarks/results
 
 writes ``sphere.md`` (our table beside the paper's), ``sphere.json`` (every number,
 per-episode records, seeds, kappa, machine), ``sphere_paths.png`` (TCP paths of a few
@@ -127,7 +127,7 @@ def write(record: dict, out: Path, command: str, policy: SpherePolicy, figures: 
           f"{record['n_episodes']} test episodes (seed {record['seeds']['episodes']}), kappa = {record['kappa']:.4g} "
           f"from {record['n_calibration']} calibration episodes (seed {record['seeds']['calibration']}), "
           f"d_safe = {record['d_safe']} m.\n\n"
-          f"<!-- results:sphere -->\n{table(record)}\n<!-- /results:sphere -->\n\n"
+          f"{table(record)}\n\n"
           f"The paper's table (its policy, its task details):\n\n{paper_table()}\n\n"
           f"Wall time per method (rollout + contact check): "
           + ", ".join(f"{k} {v:.1f} s" for k, v in record["timing_s"].items()) + "\n")

@@ -2,7 +2,16 @@
 
 Each training sample is one state of one demonstration path (its start, every moving
 step, and ``hold`` steps at the goal so the policy learns to stop) with the next
-``H = 16`` joint deltas (deltas past the goal are zero). Loss: epsilon MSE under the
+``H = 16`` joint deltas (deltas past the goal are zero).
+
+State-noise augmentation (DART-style): in ``noise_frac`` of the samples the state is
+perturbed, ``q' = q + e`` with ``e ~ N(0, state_noise^2)`` per joint, and the target is
+the demonstration's chunk re-planned from ``q'``: the offset ``e`` is taken back in equal
+parts over the first ``recover_steps`` deltas, so the chunk rejoins the demonstrated path
+(``q'_{t+i} = q_{t+i} + e (1 - i/R)_+``). Without it the policy has never seen a state
+off its demonstrations and drifts away from the sphere after any disturbance (a nudge,
+a clipped joint); with it, it steers back. The min-max action stats are widened by
+``3 state_noise / recover_steps`` to cover the corrective deltas. Loss: epsilon MSE under the
 100-step cosine schedule, timesteps uniform. AdamW with linear warm-up and cosine decay,
 an EMA of the weights (what is saved), a fixed seed.
 
@@ -32,7 +41,7 @@ from dataclasses import asdict, dataclass
 
 @dataclass
 class TrainConfig:
-    steps: int = 40_000
+    steps: int = 30_000
     batch: int = 512
     lr: float = 3e-4
     weight_decay: float = 1e-6
@@ -44,6 +53,9 @@ class TrainConfig:
     seed: int = 0
     threads: int = 2
     save_every: int = 2_000
+    state_noise: float = 0.05
+    noise_frac: float = 0.5
+    recover_steps: int = 8
 
 
 def build_dataset(policy_robot, demos: Demos, horizon: int, hold: int):
@@ -76,12 +88,15 @@ def train(robot, demos: Demos, out: str | Path, cfg: TrainConfig = TrainConfig()
     out.parent.mkdir(parents=True, exist_ok=True)
     H = demos.task.horizon
     q, p_goal, dq = build_dataset(robot, demos, H, cfg.hold)
-    a_min, a_max = dq.amin(dim=(0, 1)), dq.amax(dim=(0, 1))
+    R = min(cfg.recover_steps, H)
+    ramp = torch.zeros(H)
+    ramp[:R] = 1.0 / R                                   # the offset is taken back over R steps
+    margin = 3 * cfg.state_noise / R                     # min-max stats cover the corrective deltas
+    a_min, a_max = dq.amin(dim=(0, 1)) - margin, dq.amax(dim=(0, 1)) + margin
     net = ChunkDenoiser(horizon=H, action_dim=7, cond_dim=16, hidden=cfg.hidden, depth=cfg.depth)
     policy = SpherePolicy(robot, net, a_min, a_max, demos.task)
-    with torch.no_grad():
-        cond = torch.cat([policy.features(q[i:i + 65536], p_goal[i:i + 65536]) for i in range(0, len(q), 65536)])
-        x0 = policy.normalizer.normalize(dq)
+    lo, hi = robot.lower_limits.float(), robot.upper_limits.float()
+    norm = policy.normalizer
     ema = copy.deepcopy(net).requires_grad_(False)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     abar = policy.schedule.alphas_cumprod
@@ -98,9 +113,16 @@ def train(robot, demos: Demos, out: str | Path, cfg: TrainConfig = TrainConfig()
         i = torch.randint(0, len(q), (cfg.batch,), generator=gen)
         tt = torch.randint(0, T, (cfg.batch,), generator=gen)
         eps = torch.randn(cfg.batch, H, 7, generator=gen)
+        # state-noise augmentation: a perturbed state, and the demo chunk that takes the offset back
+        on = (torch.rand(cfg.batch, generator=gen) < cfg.noise_frac).float()[:, None]
+        qb = q[i]
+        qp = torch.minimum(torch.maximum(qb + on * cfg.state_noise * torch.randn(cfg.batch, 7, generator=gen), lo), hi)
+        with torch.no_grad():
+            x0 = norm.normalize(dq[i] - (qp - qb)[:, None, :] * ramp[None, :, None]).clamp(-1, 1)
+            cond = policy.features(qp, p_goal[i])
         a = abar[tt][:, None, None]
-        xt = a.sqrt() * x0[i] + (1 - a).sqrt() * eps
-        loss = torch.nn.functional.mse_loss(net(xt, tt, cond[i]), eps)
+        xt = a.sqrt() * x0 + (1 - a).sqrt() * eps
+        loss = torch.nn.functional.mse_loss(net(xt, tt, cond), eps)
         for g in opt.param_groups:
             g["lr"] = _lr(step, cfg)
         opt.zero_grad(set_to_none=True)
