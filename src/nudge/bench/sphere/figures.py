@@ -17,7 +17,7 @@ import nudge
 
 from .task import Episodes
 
-__all__ = ["paths_figure", "metrics_figure", "denoising_figure"]
+__all__ = ["paths_figure", "metrics_figure", "denoising_figure", "sweep_figure"]
 
 
 def _plt():
@@ -112,6 +112,29 @@ def metrics_figure(record: dict, paper: dict, png: str | Path) -> None:
         ax.grid(axis="y", alpha=0.3)
     axes.flat[0].legend(fontsize=8)
     fig.suptitle(f"Sphere-manifold benchmark, {record['n_episodes']} episodes: ours vs the paper's table", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+
+
+def sweep_figure(record: dict, png: str | Path) -> None:
+    """NUDGE's success, reach and collision episodes against rho, the other methods as lines."""
+    plt = _plt()
+    rhos = [float(r) for r in record["sweep"]]
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    others = {k: v for k, v in record["methods"].items() if not k.startswith("NUDGE")}
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, (key, label) in zip(axes, (("success", "Success %"), ("reach", "Reach %"), ("coll_ep", "Coll. Ep. %"))):
+        ax.plot(rhos, [record["sweep"][str(r)][key] if str(r) in record["sweep"] else np.nan for r in rhos],
+                "o-", color="k", label="NUDGE")
+        for i, (name, m) in enumerate(others.items()):
+            ax.axhline(m["summary"][key], color=colors[i % len(colors)], ls="--", lw=1, label=name)
+        ax.set_xscale("log")
+        ax.set_xlabel("rho (normalized guidance scale)")
+        ax.set_title(label, fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"NUDGE over rho, {record['n_episodes']} episodes (dashed: the other methods)", fontsize=10)
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)

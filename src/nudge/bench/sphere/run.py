@@ -9,7 +9,8 @@ writes ``sphere.md`` (our table beside the paper's), ``sphere.json`` (every numb
 per-episode records, seeds, kappa, machine), ``sphere_paths.png`` (TCP paths of a few
 episodes per method), ``sphere_metrics.png`` (the metrics as bars) and
 ``sphere_denoising.png`` (one chunk's clean estimates across the 10 denoising steps,
-unguided beside guided). ``--quick`` runs 8 episodes for CI.
+unguided beside guided) and ``sphere_rho_sweep.png`` (NUDGE over a wider range of rho
+against the baselines). ``--quick`` runs 8 episodes, no sweep, for CI.
 
 Seeds: test episodes ``seed`` (default 1), calibration episodes ``calib_seed`` (2,
 disjoint from the test set), sampler noise ``noise_seed`` (0, identical for every
@@ -72,9 +73,12 @@ def methods(policy: SpherePolicy, kappa: float, rhos=(0.01, 0.04, 0.07), d_safe:
         [Nudge(policy, rho, kappa, d_safe=d_safe) for rho in rhos]
 
 
+SWEEP = (0.005, 0.01, 0.02, 0.04, 0.07, 0.1, 0.15, 0.2, 0.3, 0.5)
+
+
 def run_benchmark(policy: SpherePolicy, n_episodes: int = 200, n_calib: int = 50, seed: int = 1,
                   calib_seed: int = 2, noise_seed: int = 0, rhos=(0.01, 0.04, 0.07), d_safe: float = 0.02,
-                  progress: bool = True) -> dict:
+                  sweep=SWEEP, progress: bool = True) -> dict:
     """Run every method; returns the record that :func:`write` saves."""
     task, robot = policy.task, policy.robot
     checker = BoxContactChecker()
@@ -100,6 +104,10 @@ def run_benchmark(policy: SpherePolicy, n_episodes: int = 200, n_calib: int = 50
             s = ev["summary"]
             print(f"  {m.name:18s} success {s['success']:5.1f}%  reach {s['reach']:5.1f}%  coll.ep {s['coll_ep']:5.1f}%  "
                   f"sphere err {s['sphere_err_cm']:.2f} cm  ({record['timing_s'][m.name]:.1f} s)", file=sys.stderr)
+    record["sweep"] = {}
+    for rho in sweep:  # NUDGE alone over a wider range of rho (the figure sphere_rho_sweep.png)
+        res = rollout(Nudge(policy, rho, cal.kappa, d_safe=d_safe), episodes, task, robot, seed=noise_seed, progress=progress)
+        record["sweep"][str(rho)] = evaluate(res, episodes, task, robot, checker)["summary"]
     record["_episodes"] = episodes
     return record
 
@@ -133,10 +141,12 @@ def write(record: dict, out: Path, command: str, policy: SpherePolicy, figures: 
           + ", ".join(f"{k} {v:.1f} s" for k, v in record["timing_s"].items()) + "\n")
     (out / "sphere.md").write_text(md)
     if figures:
-        from .figures import denoising_figure, metrics_figure, paths_figure
+        from .figures import denoising_figure, metrics_figure, paths_figure, sweep_figure
 
         paths_figure(record, tcp, contact, episodes, policy.task, out / "sphere_paths.png")
         metrics_figure(record, PAPER, out / "sphere_metrics.png")
+        if record["sweep"]:
+            sweep_figure(record, out / "sphere_rho_sweep.png")
         denoising_figure(policy, episodes, record, out / "sphere_denoising.png", q_vanilla=qs["Vanilla"])
     print(f"wrote {out}/sphere.json, sphere.md and figures", file=sys.stderr)
 
@@ -157,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
     policy = SpherePolicy.load(args.policy) if args.policy else load_pretrained()
     n, nc = (8, 8) if args.quick else (args.episodes, args.calibration)
     t0 = time.perf_counter()
-    record = run_benchmark(policy, n, nc, seed=args.seed)
+    record = run_benchmark(policy, n, nc, seed=args.seed, sweep=() if args.quick else SWEEP)
     record["total_time_s"] = round(time.perf_counter() - t0, 1)
     command = "nudge bench sphere" + (" --quick" if args.quick else "") + \
         ("" if args.episodes == 200 or args.quick else f" --episodes {args.episodes}")

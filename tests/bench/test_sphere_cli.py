@@ -1,0 +1,40 @@
+"""`nudge bench sphere --quick` and `nudge demo`: files, fields, and reproducibility."""
+
+import json
+
+import pytest
+
+from nudge.cli import main
+
+pytest.importorskip("pybullet")
+pytest.importorskip("matplotlib")
+
+METHODS = ["Vanilla", "Post-Projection", "OmniGuide-style", "RAIL-style",
+           "NUDGE rho=0.01", "NUDGE rho=0.04", "NUDGE rho=0.07"]
+
+
+def test_quick_benchmark_writes_everything_and_reproduces(tmp_path, capsys):
+    assert main(["bench", "sphere", "--quick", "--out", str(tmp_path / "a")]) == 0
+    rec = json.loads((tmp_path / "a" / "sphere.json").read_text())
+    assert list(rec["methods"]) == METHODS
+    assert rec["seeds"] == {"episodes": 1, "calibration": 2, "noise": 0} and rec["kappa"] > 0
+    for m in rec["methods"].values():
+        assert set(m["summary"]) == {"success", "reach", "coll_ep", "coll_rate", "on_sphere", "sphere_err_cm"}
+        assert len(m["per_episode"]["success"]) == rec["n_episodes"] == 8
+    assert rec["methods"]["RAIL-style"]["summary"]["coll_ep"] == 0.0
+    for name in ("sphere_paths.png", "sphere_metrics.png", "sphere_denoising.png"):
+        assert (tmp_path / "a" / name).stat().st_size > 10_000
+    md = (tmp_path / "a" / "sphere.md").read_text()
+    assert "nudge bench sphere --quick" in md and "| NUDGE rho=0.07 |" in md
+    assert main(["bench", "sphere", "--quick", "--no-figures", "--out", str(tmp_path / "b")]) == 0
+    again = json.loads((tmp_path / "b" / "sphere.json").read_text())
+    assert {k: v["summary"] for k, v in again["methods"].items()} == {k: v["summary"] for k, v in rec["methods"].items()}
+    assert "| Vanilla |" in capsys.readouterr().out
+
+
+def test_demo_prints_a_table_and_writes_figures(tmp_path, capsys):
+    assert main(["demo", "--episodes", "4", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "| Vanilla |" in out and "| NUDGE rho=0.07 |" in out
+    assert (tmp_path / "demo_paths.png").stat().st_size > 10_000
+    assert (tmp_path / "demo_denoising.png").stat().st_size > 10_000
