@@ -97,3 +97,48 @@ def test_safety_filter_passes_safe_chunks_and_replaces_unsafe_ones(robot):
     out, _ = filt.filter(bad, q_now, executed=8)
     assert torch.equal(out, q_now[:, None].expand(1, 16, 7))
     assert filt.is_safe(out, q_now).all()
+
+
+def test_wrist_probes_sit_behind_the_tcp_around_its_axis(robot):
+    probes = probe_robot(robot, wrist_back=0.10, wrist_offset=0.06)
+    T = robot.ee_pose(Q0)
+    local = (probes.sphere_centers(Q0) - T[:3, 3]) @ T[:3, :3]      # probe positions in the EE frame
+    torch.testing.assert_close(local[0], torch.zeros(3, dtype=torch.float64), atol=1e-12, rtol=0)
+    expect = torch.tensor([[0.06, 0, -0.1], [-0.06, 0, -0.1], [0, 0.06, -0.1], [0, -0.06, -0.1]], dtype=torch.float64)
+    torch.testing.assert_close(local[1:], expect, atol=1e-12, rtol=0)
+    # behind the TCP = toward the hand: closer to the flange than the TCP is
+    flange = robot.link_pose(Q0, "panda_link8")[:3, 3]
+    assert float((probes.sphere_centers(Q0)[1:] - flange).norm(dim=-1).max()) < float((T[:3, 3] - flange).norm())
+
+
+def test_safety_filter_rows_are_independent_and_backups_only_run_from_their_start(robot):
+    filt = SafetyFilter(robot, BOX, margin=0.01)
+    q_hit, _ = _sweep(1)
+    safe = Q0 + torch.zeros(1, 16, 7, dtype=torch.float64)
+    safe[..., 6] += torch.linspace(0, 0.3, 16, dtype=torch.float64)
+    chunks = torch.cat([safe, q_hit])                                  # row 0 safe, row 1 unsafe
+    out, ok = filt.filter(chunks, Q0.expand(2, 7), executed=0)
+    assert ok.tolist() == [True, False]
+    assert torch.equal(out[0], safe[0]) and torch.equal(out[1], Q0.expand(16, 7))  # no plan yet: hold
+    # row 0's robot followed its plan; row 1's was moved elsewhere: only row 0 may use its tail
+    q_now = torch.stack([safe[0, 7], Q0 + 0.05])
+    out, ok = filt.filter(q_now[:, None] + (q_hit - Q0), q_now, executed=8)
+    assert not bool(ok.any())
+    assert torch.equal(out[0, :8], safe[0, 8:]) and torch.equal(out[1], q_now[1].expand(16, 7))
+    # a stale plan is not replayed from a different start (executed = 0: compared with the plan's start)
+    filt.reset()
+    filt.filter(safe, Q0[None], executed=0)
+    out, _ = filt.filter(q_hit, (Q0 + 0.05)[None], executed=0)
+    assert torch.equal(out[0], (Q0 + 0.05).expand(16, 7))
+    with pytest.raises(ValueError, match="executed"):
+        filt.filter(safe, Q0[None], executed=-1)
+    with pytest.raises(ValueError, match="reset"):
+        filt.filter(chunks, Q0.expand(2, 7), executed=8)
+
+
+def test_safety_filter_verifies_the_clipped_chunk(robot):
+    filt = SafetyFilter(robot, BOX, margin=0.01)
+    beyond = Q0 + torch.zeros(1, 16, 7, dtype=torch.float64)
+    beyond[..., 6] = torch.linspace(0.78, 4.0, 16, dtype=torch.float64)   # joint 7 past its limit (2.9)
+    out, ok = filt.filter(beyond, Q0[None], executed=0)
+    assert bool(ok.all()) and float(out[..., 6].max()) == pytest.approx(float(robot.upper_limits[6]))

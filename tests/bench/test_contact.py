@@ -26,9 +26,11 @@ def test_link_frames_match_nudge_fk(checker, gen):
     for q in random_q(robot, 8, gen):
         checker.set_q(q)
         for link in ("panda_link3", "panda_link5", "panda_link7", "panda_hand"):
-            pos = torch.tensor(checker.client.getLinkState(checker.robot, checker.link_index[link],
-                                                           computeForwardKinematics=True)[4], dtype=torch.float64)
-            torch.testing.assert_close(pos, robot.link_pose(q, link)[:3, 3], atol=1e-5, rtol=0)
+            state = checker.client.getLinkState(checker.robot, checker.link_index[link], computeForwardKinematics=True)
+            T = robot.link_pose(q, link)
+            torch.testing.assert_close(torch.tensor(state[4], dtype=torch.float64), T[:3, 3], atol=1e-5, rtol=0)
+            R = torch.tensor(checker.client.getMatrixFromQuaternion(state[5]), dtype=torch.float64).view(3, 3)
+            torch.testing.assert_close(R, T[:3, :3], atol=1e-5, rtol=0)
 
 
 @pytest.mark.parametrize("gap,contact", [(1e-3, False), (0.0, True), (-2e-3, True)])

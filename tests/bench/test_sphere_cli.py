@@ -25,7 +25,7 @@ def test_quick_benchmark_writes_everything_and_reproduces(tmp_path, capsys):
     for name in ("sphere_paths.png", "sphere_metrics.png", "sphere_denoising.png"):
         assert (tmp_path / "a" / name).stat().st_size > 10_000
     md = (tmp_path / "a" / "sphere.md").read_text()
-    assert "nudge bench sphere --quick" in md and "| NUDGE rho=0.07 |" in md
+    assert "`nudge bench sphere --out " in md and "--quick" in md and "| NUDGE rho=0.07 |" in md
     assert main(["bench", "sphere", "--quick", "--no-figures", "--out", str(tmp_path / "b")]) == 0
     again = json.loads((tmp_path / "b" / "sphere.json").read_text())
     assert {k: v["summary"] for k, v in again["methods"].items()} == {k: v["summary"] for k, v in rec["methods"].items()}

@@ -51,7 +51,7 @@ def test_training_writes_checkpoint_log_and_curve(tiny):
     policy, out, _ = tiny
     rows = [json.loads(line) for line in open(out.with_suffix(".log.jsonl"))]
     losses = [r["loss"] for r in rows if "loss" in r]
-    assert len(losses) == 0 or losses[-1] < 1.0
+    assert len(losses) == 20 and losses[-1] < 1.0     # logged every steps // 20 for short runs
     assert out.with_suffix(".loss.png").stat().st_size > 1000
     back = SpherePolicy.load(out)
     assert back.info["steps_done"] == 60 and back.task == TASK
@@ -78,7 +78,33 @@ def test_weight_zero_reproduces_the_unguided_sampler_exactly(tiny, robot):
     a = policy.sample(ep.q_start.float(), ep.p_goal.float(), noise=noise)
     b = policy.sample(ep.q_start.float(), ep.p_goal.float(), guide=guide, noise=noise)
     assert torch.equal(a, b)
-    assert torch.equal(policy.deltas(a), Nudge(policy, 0.0, 1.0).policy.deltas(a))
+
+
+def test_every_method_sees_the_same_episodes_and_noise(tiny, robot, checker):
+    """Guides at weight 0 (NUDGE rho = 0, OmniGuide-style scale 0) reproduce Vanilla's rollout exactly."""
+    from nudge.bench.sphere.methods import OmniGuideStyle
+
+    policy = tiny[0]
+    ep = make_episodes(robot, TASK, 5, seed=6, checker=checker)
+    ref = rollout(Vanilla(policy), ep, TASK, robot, seed=3, progress=False)
+    for m in (Nudge(policy, 0.0, 1.0), OmniGuideStyle(policy, scale=0.0)):
+        out = rollout(m, ep, TASK, robot, seed=3, progress=False)
+        assert torch.equal(out.q, ref.q) and torch.equal(out.chunks, ref.chunks)
+    other = rollout(Vanilla(policy), ep, TASK, robot, seed=4, progress=False)
+    assert not torch.equal(other.q, ref.q)
+
+
+def test_recovery_chunk_rejoins_the_demonstration(gen):
+    from nudge.bench.sphere.train import recovery_chunk
+
+    dq = torch.randn(3, 16, 7, generator=gen, dtype=torch.float64) * 0.03
+    q = torch.randn(3, 7, generator=gen, dtype=torch.float64)
+    e = torch.randn(3, 7, generator=gen, dtype=torch.float64) * 0.05
+    demo = q[:, None] + dq.cumsum(1)
+    new = (q + e)[:, None] + recovery_chunk(dq, e, 8).cumsum(1)
+    i = torch.arange(1, 17, dtype=torch.float64)
+    torch.testing.assert_close(new, demo + e[:, None] * (1 - i / 8).clamp(min=0)[None, :, None])
+    torch.testing.assert_close(new[:, 7:], demo[:, 7:])               # rejoined from step 8 on
 
 
 def test_missing_checkpoint_says_how_to_train(tmp_path):
@@ -106,19 +132,21 @@ class _Replay:
 
 
 def test_replayed_demonstrations_score_perfectly_and_boxes_on_the_path_are_contacts(robot, checker):
-    ep = make_episodes(robot, TASK, 6, seed=9, boxes=False)
-    gen = torch.Generator().manual_seed(9)
-    from nudge.bench.sphere.task import sample_directions
-    d0, d1 = sample_directions(TASK, 14, gen)
+    from nudge.bench.sphere.task import Episodes, sample_directions
+
+    d0, d1 = sample_directions(TASK, 6, torch.Generator().manual_seed(9))
     q, _, ok = solve_paths(robot, TASK, d0, d1)
-    q = q[ok][:6]
+    assert bool(ok.all())
+    far = torch.tensor([[0.0, 0.0, -10.0]], dtype=torch.float64).expand(6, 3).clone()
+    ep = Episodes(q[:, 0], q[:, -1], TASK.center_t() + TASK.radius * d1, far,
+                  torch.full((6, 3), 0.05, dtype=torch.float64), seed=9)
     res = rollout(_Replay(q), ep, TASK, robot, progress=False)
     torch.testing.assert_close(res.q[:, :q.shape[1]].double(), q, atol=1e-5, rtol=0)
     m = evaluate(res, ep, TASK, robot, checker)["summary"]
     assert m["reach"] == 100.0 and m["success"] == 100.0 and m["on_sphere"] == 100.0
     assert m["sphere_err_cm"] < 0.05 and m["coll_ep"] == 0.0
-    # put a box on the TCP of episode 0 at step 10: that episode now collides there
-    ep.box_center[0] = robot.ee_pose(res.q[0, 10].double())[:3, 3]
+    # put a box on the wrist of episode 0 at step 10: that episode now collides there
+    ep.box_center[0] = robot.link_pose(res.q[0, 10].double(), "panda_link6")[:3, 3]
     ep.box_half[0] = 0.03
     out = evaluate(res, ep, TASK, robot, checker)
     assert out["per_episode"]["collided"][0] and not any(out["per_episode"]["collided"][1:])

@@ -5,8 +5,11 @@ four points around the wrist. We express each probe as a zero-extent collision p
 with its own activation threshold and reuse :class:`~nudge.CollisionCost`: with the
 cost's ``d_safe = s`` and a probe "radius" ``r``, the hinge ``[s + r - phi]_+`` is the
 probe's ``[threshold - phi]_+`` with ``threshold = s + r``. The guidance step is
-``A0 <- A0 - scale * clip(dC/dA)`` with the gradient's l2 norm (per chunk) clipped,
-applied to the clean estimate as the paper applies it to the velocity.
+``A0 <- A0 - scale * clip(dC/dA)`` with the gradient's l2 norm (per chunk) clipped.
+OmniGuide applies its step to a flow policy's velocity; we apply it to the clean
+estimate, where every sampler here takes its guidance (an adaptation: for the Euler
+flow step both are the same up to the step's time factor). Note that ``GuideInfo``'s
+clearance for this robot is ``phi - threshold + d_safe`` per probe, not a distance.
 
 Our reading of the published description (SPEC section 6): scale 0.4, thresholds 0.2 m
 for the EEF point and 0.1 m for the wrist points, gradient norm clipped to 1.

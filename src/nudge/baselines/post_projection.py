@@ -19,7 +19,7 @@ class PostProjection:
     Args:
         cost: the whole-body :class:`~nudge.CollisionCost` (its ``d_safe`` is the target margin).
         steps: maximum gradient steps.
-        lr: step size on ``dC/dq`` (``C`` in m^2, so ``lr`` is in rad/m^2 per unit gradient).
+        lr: step size on ``dC/dq`` (``dC/dq`` is in m^2/rad, so ``lr`` is in rad^2/m^2).
 
     ``project(q_traj [..., H, n_q]) -> q_traj [..., H, n_q]``.
     """

@@ -26,7 +26,8 @@ def _train(args: argparse.Namespace) -> int:
     from .sphere.train import TrainConfig, train
 
     cfg = TrainConfig(steps=args.steps, batch=args.batch, seed=args.seed, threads=args.threads,
-                      hidden=args.hidden, depth=args.depth)
+                      hidden=args.hidden, depth=args.depth, state_noise=args.state_noise,
+                      noise_frac=args.noise_frac, recover_steps=args.recover_steps)
     train(nudge.load_robot("panda"), Demos.load(args.demos), args.out, cfg)
     print(f"wrote {args.out}, {Path(args.out).with_suffix('.loss.png')}")
     return 0
@@ -55,6 +56,9 @@ def add_bench(sub) -> None:
     p.add_argument("--depth", type=int, default=4)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--state-noise", type=float, default=0.05, help="state-noise augmentation std (rad); 0 = off")
+    p.add_argument("--noise-frac", type=float, default=0.5, help="fraction of samples perturbed")
+    p.add_argument("--recover-steps", type=int, default=8, help="deltas over which a perturbation is taken back")
     p.set_defaults(func=_train)
 
 

@@ -156,14 +156,18 @@ def denoising_figure(policy, episodes: Episodes, record: dict, png: str | Path, 
     e = _pick(record, 1)[0]
     ep = Episodes(*(t[e:e + 1] for t in (episodes.q_start, episodes.q_goal, episodes.p_goal, episodes.box_center,
                                          episodes.box_half)), episodes.seed)
+    r = 0
     if q_vanilla is not None:
-        steps = record["methods"]["Vanilla"]["per_episode"]["first_contact"][e]
-        r = max(0, (steps if steps is not None else 0) // task.exec_steps)
+        first = record["methods"]["Vanilla"]["per_episode"]["first_contact"][e]   # 1-based control step
+        r = (first - 1) // task.exec_steps if first is not None else 0           # the replan that led into it
         q0 = q_vanilla[e, r * task.exec_steps].float()[None]
     else:
         q0 = ep.q_start.float()
     goal = ep.p_goal.float()
-    noise = torch.randn(1, task.horizon, robot.n_q, generator=torch.Generator().manual_seed(0))
+    # the very noise the rollout drew for this episode at replan r (rollout's generator, seed 0)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(r + 1):
+        noise = torch.randn(len(episodes), task.horizon, robot.n_q, generator=gen)[e:e + 1]
     cost = nudge.CollisionCost(robot.with_spheres("arm_hand"), episode_world(ep), d_safe=record["d_safe"])
     guide = nudge.Guide(cost, policy.decoder(), rho=rho, kappa=record["kappa"])
     dec = policy.decoder()

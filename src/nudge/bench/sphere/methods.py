@@ -17,7 +17,7 @@ from nudge.world import BoxPerRow
 from .policy import SpherePolicy
 from .task import Episodes
 
-__all__ = ["Vanilla", "Nudge", "PostProjected", "OmniGuideStyle", "RailStyle", "episode_world", "calibration_kappa"]
+__all__ = ["Vanilla", "Nudge", "PostProjected", "OmniGuideStyle", "RailStyle", "episode_world"]
 
 
 def episode_world(episodes: Episodes) -> BoxPerRow:
@@ -122,11 +122,3 @@ class RailStyle:
         self.executed = self.policy.task.exec_steps
         self.rejected += int((~safe).sum())
         return torch.diff(torch.cat([q[:, None], out], dim=1), dim=1)
-
-
-def calibration_kappa(policy: SpherePolicy, episodes: Episodes, seed: int = 0, d_safe: float = 0.02) -> float:
-    """``kappa`` = median nonzero l_inf guidance-gradient norm of unguided chunks on ``episodes``."""
-    A = policy.sample(episodes.q_start.float(), episodes.p_goal.float(),
-                      generator=torch.Generator().manual_seed(seed))
-    cost = nudge.CollisionCost(policy.robot, episode_world(episodes), d_safe=d_safe)
-    return nudge.calibrate_kappa(cost, policy.decoder(), A, episodes.q_start.float()).kappa

@@ -10,7 +10,10 @@ Metrics (SPEC section 7), over control steps ``1..T``:
 
 * Reach: final joint distance to the goal ``||q_T - q_goal|| < 0.3`` rad.
 * Coll. Ep.: episodes with contact at any step (:class:`~nudge.bench.contact.BoxContactChecker`,
-  Bullet on the collision meshes). Coll. Rate: steps in contact, over all steps.
+  Bullet on the collision meshes). A step is in contact when the robot touches the box
+  at the step's joints or at the two configurations interpolated on the way to them (so
+  a method that jumps through the box between control steps is caught). Coll. Rate:
+  steps in contact, over all steps.
 * Success: reach and no contact.
 * On-Sphere: steps with the TCP within 5 cm of the sphere surface. Sphere Err.: mean
   TCP distance to the surface (cm).
@@ -81,8 +84,14 @@ def evaluate(result: Rollout, episodes: Episodes, task: SphereTask, robot, check
     Returns ``{"summary": {metric: value}, "per_episode": {...lists...}}``; percentages
     are in percent, the sphere error in cm.
     """
-    q = result.q[:, 1:].double()                                           # steps 1..T
-    contact = checker.in_contact(q, episodes.box_center, episodes.box_half)  # [E, T]
+    q_all = result.q.double()
+    q = q_all[:, 1:]                                                       # steps 1..T
+    E, T = q.shape[:2]
+    # the motion into each step: two interpolated configurations and the step itself
+    s = torch.tensor([1 / 3, 2 / 3, 1.0], dtype=torch.float64)
+    q_sub = (q_all[:, :-1, None] + s[:, None] * (q_all[:, 1:] - q_all[:, :-1])[:, :, None]).reshape(E, 3 * T, -1)
+    sub = checker.in_contact(q_sub, episodes.box_center, episodes.box_half)  # [E, 3T]
+    contact = sub.view(E, T, 3).any(-1)                                    # [E, T]
     p = robot.ee_pose(q)[..., :3, 3]
     err = task.sphere_error(p)                                             # [E, T] metres
     final_dist = (result.q[:, -1].double() - episodes.q_goal).norm(dim=-1)
@@ -102,6 +111,6 @@ def evaluate(result: Rollout, episodes: Episodes, task: SphereTask, robot, check
         "contact_steps": contact.sum(1).tolist(), "final_joint_dist": final_dist.tolist(),
         "mean_sphere_err_cm": (100 * err.mean(1)).tolist(),
         "first_contact": [int(torch.nonzero(c)[0]) + 1 if c.any() else None for c in contact],
-        "touching_links": checker.touching_links(q, episodes.box_center, episodes.box_half, contact),
+        "touching_links": checker.touching_links(q_sub, episodes.box_center, episodes.box_half, sub),
     }
     return {"summary": summary, "per_episode": per_episode, "contact": contact, "tcp": p}

@@ -162,6 +162,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=1)
 
 
+def _command(args: argparse.Namespace) -> str:
+    """The command line that reproduces this run (every option that is not the default)."""
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    default = p.parse_args([])
+    parts = ["nudge bench sphere"]
+    for k, v in vars(args).items():
+        if k in vars(default) and v != getattr(default, k):
+            flag = "--" + k.replace("_", "-")
+            parts.append(flag if v is True else f"{flag} {v}")
+    return " ".join(parts)
+
+
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     policy = SpherePolicy.load(args.policy) if args.policy else load_pretrained()
@@ -169,8 +182,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     record = run_benchmark(policy, n, nc, seed=args.seed, sweep=() if args.quick else SWEEP)
     record["total_time_s"] = round(time.perf_counter() - t0, 1)
-    command = "nudge bench sphere" + (" --quick" if args.quick else "") + \
-        ("" if args.episodes == 200 or args.quick else f" --episodes {args.episodes}")
+    command = _command(args)
     write(record, args.out, command, policy, figures=not args.no_figures)
     print(table(record))
     return 0

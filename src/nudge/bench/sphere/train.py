@@ -73,6 +73,25 @@ def build_dataset(policy_robot, demos: Demos, horizon: int, hold: int):
     return seq[:, 0].contiguous(), torch.as_tensor(demos.p_goal)[path], (seq[:, 1:] - seq[:, :-1]).contiguous()
 
 
+def recovery_chunk(dq: torch.Tensor, offset: torch.Tensor, recover_steps: int) -> torch.Tensor:
+    """The demonstration chunk re-planned from a perturbed state.
+
+    Args:
+        dq: ``[B, H, n]`` the demonstration's deltas from ``q_t``.
+        offset: ``[B, n]`` the perturbation, ``q' = q_t + offset``.
+        recover_steps: ``R``, the deltas over which the offset is taken back.
+
+    Returns:
+        ``[B, H, n]`` deltas from ``q'`` with ``q' + cumsum_i = q_{t+i} + offset (1 - i/R)_+``:
+        the first ``R`` deltas each take back ``offset / R``, the rest are the demonstration's.
+    """
+    H = dq.shape[-2]
+    R = min(int(recover_steps), H)
+    ramp = torch.zeros(H, dtype=dq.dtype, device=dq.device)
+    ramp[:R] = 1.0 / R
+    return dq - offset[..., None, :] * ramp[:, None]
+
+
 def _lr(step: int, cfg: TrainConfig) -> float:
     if step < cfg.warmup:
         return cfg.lr * (step + 1) / cfg.warmup
@@ -88,10 +107,7 @@ def train(robot, demos: Demos, out: str | Path, cfg: TrainConfig = TrainConfig()
     out.parent.mkdir(parents=True, exist_ok=True)
     H = demos.task.horizon
     q, p_goal, dq = build_dataset(robot, demos, H, cfg.hold)
-    R = min(cfg.recover_steps, H)
-    ramp = torch.zeros(H)
-    ramp[:R] = 1.0 / R                                   # the offset is taken back over R steps
-    margin = 3 * cfg.state_noise / R                     # min-max stats cover the corrective deltas
+    margin = 3 * cfg.state_noise / min(cfg.recover_steps, H)   # min-max stats cover the corrective deltas
     a_min, a_max = dq.amin(dim=(0, 1)) - margin, dq.amax(dim=(0, 1)) + margin
     net = ChunkDenoiser(horizon=H, action_dim=7, cond_dim=16, hidden=cfg.hidden, depth=cfg.depth)
     policy = SpherePolicy(robot, net, a_min, a_max, demos.task)
@@ -118,7 +134,7 @@ def train(robot, demos: Demos, out: str | Path, cfg: TrainConfig = TrainConfig()
         qb = q[i]
         qp = torch.minimum(torch.maximum(qb + on * cfg.state_noise * torch.randn(cfg.batch, 7, generator=gen), lo), hi)
         with torch.no_grad():
-            x0 = norm.normalize(dq[i] - (qp - qb)[:, None, :] * ramp[None, :, None]).clamp(-1, 1)
+            x0 = norm.normalize(recovery_chunk(dq[i], qp - qb, cfg.recover_steps)).clamp(-1, 1)
             cond = policy.features(qp, p_goal[i])
         a = abar[tt][:, None, None]
         xt = a.sqrt() * x0 + (1 - a).sqrt() * eps
