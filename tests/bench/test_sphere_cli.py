@@ -16,7 +16,10 @@ METHODS = ["Vanilla", "Post-Projection", "OmniGuide-style", "RAIL-style",
 def test_quick_benchmark_writes_everything_and_reproduces(tmp_path, capsys):
     assert main(["bench", "sphere", "--quick", "--out", str(tmp_path / "a")]) == 0
     rec = json.loads((tmp_path / "a" / "sphere.json").read_text())
-    assert list(rec["methods"]) == METHODS
+    names = list(rec["methods"])
+    assert names[:7] == METHODS and names[7] == f"NUDGE rho={rec['rho_selection']['chosen']:g} (chosen on calibration)"
+    assert set(rec["rho_selection"]["success_by_rho"]) == {"0.005", "0.01", "0.02", "0.04", "0.07", "0.1", "0.15",
+                                                          "0.2", "0.3", "0.5"}
     assert rec["seeds"] == {"episodes": 1, "calibration": 2, "noise": 0} and rec["kappa"] > 0
     for m in rec["methods"].values():
         assert set(m["summary"]) == {"success", "reach", "coll_ep", "coll_rate", "on_sphere", "sphere_err_cm"}
@@ -35,6 +38,6 @@ def test_quick_benchmark_writes_everything_and_reproduces(tmp_path, capsys):
 def test_demo_prints_a_table_and_writes_figures(tmp_path, capsys):
     assert main(["demo", "--episodes", "4", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "| Vanilla |" in out and "| NUDGE rho=0.07 |" in out
+    assert "| Vanilla |" in out and "| NUDGE rho=0.15 |" in out
     assert (tmp_path / "demo_paths.png").stat().st_size > 10_000
     assert (tmp_path / "demo_denoising.png").stat().st_size > 10_000

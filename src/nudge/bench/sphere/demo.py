@@ -2,8 +2,8 @@
 
 A handful of episodes of the default scene (the benchmark's task, seed 1): the
 policy plans 16-step joint-delta chunks with DDIM in 10 steps; unguided, its arm
-sweeps through the box; with NUDGE (rho = 0.07, kappa calibrated on a separate set
-of episodes) the same policy, the same noise and the same episodes avoid it. Prints a
+sweeps through the box; with NUDGE (rho = 0.15, the value `nudge bench sphere` chooses on
+calibration episodes, with the benchmark's kappa) the same policy, the same noise and the same episodes avoid it. Prints a
 table and writes ``demo_paths.png`` and ``demo_denoising.png``. About 10 s on a CPU.
 """
 
@@ -28,8 +28,8 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--episodes", type=int, default=16)
-    p.add_argument("--rho", type=float, default=0.07)
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--rho", type=float, default=0.15, help="NUDGE scale (default: the benchmark's calibration choice)")
     p.add_argument("--out", type=Path, default=Path("out/demo"))
     p.add_argument("--no-figures", action="store_true")
 
@@ -41,9 +41,9 @@ def run(args: argparse.Namespace) -> int:
     task, robot = policy.task, policy.robot
     checker = BoxContactChecker()
     episodes = make_episodes(robot, task, args.episodes, seed=1, checker=checker)
-    cal = calibrate(policy, make_episodes(robot, task, args.episodes, seed=2, checker=checker))
+    cal = calibrate(policy, make_episodes(robot, task, 50, seed=2, checker=checker))
     print(f"{args.episodes} episodes of the sphere-manifold task; kappa = {cal.kappa:.4g} "
-          f"(calibrated on {args.episodes} other episodes)", file=sys.stderr)
+          f"(calibrated on the benchmark's 50 calibration episodes)", file=sys.stderr)
     record = {"methods": {}, "n_episodes": args.episodes, "kappa": cal.kappa, "d_safe": 0.02}
     tcp, contact, qs = {}, {}, {}
     for m in (Vanilla(policy), Nudge(policy, args.rho, cal.kappa)):

@@ -107,11 +107,13 @@ def metrics_figure(record: dict, paper: dict, png: str | Path) -> None:
         theirs = [paper[n][i] if n in paper else np.nan for n in names]
         ax.bar(x - 0.2, ours, 0.4, label="ours", color="#1f77b4")
         ax.bar(x + 0.2, theirs, 0.4, label="paper", color="#bbbbbb", hatch="//", edgecolor="#777777")
-        ax.set_xticks(x, [n.replace("NUDGE ", "NUDGE\n") for n in names], fontsize=7, rotation=30)
+        ax.set_xticks(x, [n.replace("NUDGE ", "NUDGE\n").replace(" (chosen on calibration)", "*") for n in names],
+                      fontsize=7, rotation=30)
         ax.set_title(labels[key], fontsize=10)
         ax.grid(axis="y", alpha=0.3)
     axes.flat[0].legend(fontsize=8)
-    fig.suptitle(f"Sphere-manifold benchmark, {record['n_episodes']} episodes: ours vs the paper's table", fontsize=11)
+    fig.suptitle(f"Sphere-manifold benchmark, {record['n_episodes']} episodes: ours vs the paper's table "
+                 "(* rho chosen on the calibration episodes)", fontsize=11)
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)
@@ -144,8 +146,9 @@ def denoising_figure(policy, episodes: Episodes, record: dict, png: str | Path, 
                      q_vanilla: torch.Tensor | None = None) -> None:
     """One chunk's clean TCP estimates at each of the 10 DDIM steps, unguided vs NUDGE.
 
-    The chunk is planned from the unguided rollout's state one replan before its first
-    contact, in the first episode where the unguided policy collides.
+    The chunk is planned from the unguided rollout's state at the replan that led into its
+    first contact, in the first episode where the unguided policy collides and NUDGE at
+    ``rho`` succeeds (when ``record`` has that NUDGE run), with the rollout's own noise.
     """
     plt = _plt()
     from matplotlib import cm
@@ -153,7 +156,11 @@ def denoising_figure(policy, episodes: Episodes, record: dict, png: str | Path, 
     from .methods import episode_world
 
     task, robot = policy.task, policy.robot
-    e = _pick(record, 1)[0]
+    hit = record["methods"]["Vanilla"]["per_episode"]["collided"]
+    guided = next((m for n, m in record["methods"].items() if n.split(" (")[0] == f"NUDGE rho={rho:g}"), None)
+    ok = guided["per_episode"]["success"] if guided else [True] * len(hit)
+    # the first episode the unguided policy collides in and NUDGE at this rho completes
+    e = next((i for i in range(len(hit)) if hit[i] and ok[i]), _pick(record, 1)[0])
     ep = Episodes(*(t[e:e + 1] for t in (episodes.q_start, episodes.q_goal, episodes.p_goal, episodes.box_center,
                                          episodes.box_half)), episodes.seed)
     r = 0
@@ -181,12 +188,13 @@ def denoising_figure(policy, episodes: Episodes, record: dict, png: str | Path, 
         for i, A in enumerate(trace.A0_tilde):
             q = dec(A, q0)[0]
             p = robot.ee_pose(q)[0, :, :3, 3].numpy()
-            hit = cost.diagnostics(q).colliding.flatten(1).any(1) if i == K - 1 else None
+            pen = cost.diagnostics(q).colliding.flatten(1).any(1) if i == K - 1 else None
             ax.plot(*p.T, color=cm.viridis(i / max(1, K - 1)), lw=1.2 + (1.3 if i == K - 1 else 0))
         ax.scatter(*robot.ee_pose(q0)[0, :3, 3].numpy(), color="k", s=15)
         _style(ax, task)
-        final = "final chunk in contact" if hit is not None and bool(hit.any()) else "final chunk clear"
-        ax.set_title(f"{title}: clean estimate per denoising step\n({final} of the guidance spheres)", fontsize=9)
+        final = "final chunk: spheres penetrate the box" if pen is not None and bool(pen.any()) \
+            else "final chunk: spheres clear the box"
+        ax.set_title(f"{title}: TCP of the clean estimate per step\n({final})", fontsize=9)
     sm = plt.cm.ScalarMappable(cmap=cm.viridis, norm=plt.Normalize(1, 10))
     cb = fig.colorbar(sm, ax=fig.axes, shrink=0.6, pad=0.02)
     cb.set_label("denoising step (1 = first, 10 = last)")

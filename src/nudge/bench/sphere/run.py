@@ -15,7 +15,9 @@ against the baselines). ``--quick`` runs 8 episodes, no sweep, for CI.
 Seeds: test episodes ``seed`` (default 1), calibration episodes ``calib_seed`` (2,
 disjoint from the test set), sampler noise ``noise_seed`` (0, identical for every
 method). ``kappa`` is the median non-zero l_inf guidance-gradient norm over every chunk
-the unguided policy plans on the calibration episodes (SPEC section 3).
+the unguided policy plans on the calibration episodes (SPEC section 3). Besides the
+paper's three rho, the table has one NUDGE row whose rho is chosen on the calibration
+episodes alone (highest success over ``SWEEP``), the way a user would tune it.
 """
 
 from __future__ import annotations
@@ -68,6 +70,25 @@ def calibrate(policy: SpherePolicy, episodes: Episodes, noise_seed: int = 0, d_s
     return nudge.calibrate_kappa(cost, policy.decoder(), A, q_t, meta=meta)
 
 
+def select_rho(policy: SpherePolicy, calib: Episodes, kappa: float, candidates, noise_seed: int, d_safe: float,
+               checker, progress: bool = False) -> tuple[float, dict]:
+    """The rho with the highest success on the calibration episodes (ties: fewer collision episodes, then smaller rho).
+
+    Never looks at the test episodes; returns ``(rho, {rho: success %})``.
+    """
+    task, robot = policy.task, policy.robot
+    scores = {}
+    for rho in candidates:
+        res = rollout(Nudge(policy, rho, kappa, d_safe=d_safe), calib, task, robot, seed=noise_seed, progress=False)
+        s = evaluate(res, calib, task, robot, checker)["summary"]
+        scores[rho] = (s["success"], -s["coll_ep"], -rho)
+    best = max(scores, key=scores.get)
+    if progress:
+        print(f"  rho chosen on the calibration episodes: {best:g} "
+              f"(success {scores[best][0]:.1f}%)", file=sys.stderr)
+    return best, {str(k): v[0] for k, v in scores.items()}
+
+
 def methods(policy: SpherePolicy, kappa: float, rhos=(0.01, 0.04, 0.07), d_safe: float = 0.02) -> list:
     return [Vanilla(policy), PostProjected(policy, d_safe=d_safe), OmniGuideStyle(policy), RailStyle(policy)] + \
         [Nudge(policy, rho, kappa, d_safe=d_safe) for rho in rhos]
@@ -85,12 +106,18 @@ def run_benchmark(policy: SpherePolicy, n_episodes: int = 200, n_calib: int = 50
     episodes = make_episodes(robot, task, n_episodes, seed, checker=checker)
     calib = make_episodes(robot, task, n_calib, calib_seed, checker=checker)
     cal = calibrate(policy, calib, noise_seed, d_safe)
+    chosen, selection = select_rho(policy, calib, cal.kappa, SWEEP, noise_seed, d_safe, checker, progress)
     record = {"task": {k: v for k, v in asdict(task).items() if k != "ik"},
               "seeds": {"episodes": seed, "calibration": calib_seed, "noise": noise_seed},
               "n_episodes": n_episodes, "n_calibration": n_calib, "kappa": cal.kappa, "kappa_meta": cal.meta,
-              "d_safe": d_safe, "policy": getattr(policy, "info", {}), "methods": {}, "timing_s": {}}
+              "d_safe": d_safe, "policy": getattr(policy, "info", {}), "methods": {}, "timing_s": {},
+              "rho_selection": {"chosen": chosen, "on": f"{n_calib} calibration episodes (seed {calib_seed})",
+                                "success_by_rho": selection}}
     record["_tcp"], record["_contact"], record["_q"] = {}, {}, {}
-    for m in methods(policy, cal.kappa, rhos, d_safe):
+    ms = methods(policy, cal.kappa, rhos, d_safe)
+    ms.append(Nudge(policy, chosen, cal.kappa, d_safe=d_safe))
+    ms[-1].name = f"NUDGE rho={chosen:g} (chosen on calibration)"
+    for m in ms:
         t0 = time.perf_counter()
         res = rollout(m, episodes, task, robot, seed=noise_seed, progress=progress)
         ev = evaluate(res, episodes, task, robot, checker)
@@ -118,7 +145,8 @@ def table(record: dict) -> str:
 
 
 def paper_table() -> str:
-    rows = [{"method": k, **dict(zip(METRICS, v))} for k, v in PAPER.items()]
+    """The paper's rows under its own names (its OmniGuide and RAIL are the original methods)."""
+    rows = [{"method": k.replace("-style", ""), **dict(zip(METRICS, v))} for k, v in PAPER.items()]
     return markdown_table(rows, _COLS, floats="{:.2f}")
 
 
@@ -147,7 +175,8 @@ def write(record: dict, out: Path, command: str, policy: SpherePolicy, figures: 
         metrics_figure(record, PAPER, out / "sphere_metrics.png")
         if record["sweep"]:
             sweep_figure(record, out / "sphere_rho_sweep.png")
-        denoising_figure(policy, episodes, record, out / "sphere_denoising.png", q_vanilla=qs["Vanilla"])
+        denoising_figure(policy, episodes, record, out / "sphere_denoising.png", rho=record["rho_selection"]["chosen"],
+                         q_vanilla=qs["Vanilla"])
     print(f"wrote {out}/sphere.json, sphere.md and figures", file=sys.stderr)
 
 
