@@ -85,8 +85,9 @@ def paths_figure(record: dict, tcp: dict, contact: dict, episodes: Episodes, tas
             ax.scatter(*episodes.p_goal[e].numpy(), color="#2ca02c", s=30, marker="*")
             _style(ax, task)
             if row == 0:
-                ax.set_title(name, fontsize=9)
-    fig.suptitle("TCP paths (red: robot touching the box; dot: start; star: goal)", fontsize=10)
+                ax.set_title(name.replace(" (chosen on calibration)", "*"), fontsize=9)
+    star = " (* rho chosen on the calibration episodes)" if any("(chosen" in n for n in names) else ""
+    fig.suptitle(f"TCP paths (red: robot touching the box; dot: start; star: goal){star}", fontsize=10)
     fig.tight_layout()
     fig.savefig(png, dpi=90)
     plt.close(fig)
