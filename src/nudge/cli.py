@@ -24,20 +24,24 @@ def _robots(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_command(sub, name: str, help: str, module) -> argparse.ArgumentParser:
+    """A sub-command whose ``module`` provides ``add_arguments(parser)`` and ``run(args)``."""
+    p = sub.add_parser(name, help=help)
+    module.add_arguments(p)
+    p.set_defaults(func=module.run)
+    return p
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nudge", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", metavar="command")
     sub.required = True
     from nudge.robot import spherize_cli
 
-    p = sub.add_parser("spherize", help="fit collision spheres to meshes (cuRobo YAML out)")
-    spherize_cli.add_arguments(p)
-    p.set_defaults(func=spherize_cli.run)
+    add_command(sub, "spherize", "fit collision spheres to meshes (cuRobo YAML out)", spherize_cli)
     from nudge.world import service
 
-    p = sub.add_parser("serve-esdf", help="live ESDF from depth frames over ZMQ (publishes snapshots)")
-    service.add_arguments(p)
-    p.set_defaults(func=service.run)
+    add_command(sub, "serve-esdf", "live ESDF from depth frames over ZMQ (publishes snapshots)", service)
     p = sub.add_parser("robots", help="list the built-in robots")
     p.set_defaults(func=_robots)
     from nudge.bench import cli as bench_cli

@@ -34,14 +34,14 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def add_bench(sub) -> None:
+    from nudge.cli import add_command
+
     from .sphere import run
 
     bench = sub.add_parser("bench", help="task benchmarks: the sphere-manifold experiment")
     bsub = bench.add_subparsers(dest="bench", metavar="benchmark")
     bsub.required = True
-    p = bsub.add_parser("sphere", help="every method on the sphere-manifold benchmark: table, JSON, figures")
-    run.add_arguments(p)
-    p.set_defaults(func=run.run)
+    add_command(bsub, "sphere", "every method on the sphere-manifold benchmark: table, JSON, figures", run)
     p = bsub.add_parser("sphere-demos", help="generate the 21,760 demonstrations")
     p.add_argument("--out", type=Path, default=Path("data/sphere_demos.npz"))
     p.add_argument("--n", type=int, default=21_760)
@@ -63,8 +63,8 @@ def add_bench(sub) -> None:
 
 
 def add_demo(sub) -> None:
+    from nudge.cli import add_command
+
     from .sphere import demo
 
-    p = sub.add_parser("demo", help="the shipped policy with and without NUDGE (table + figures, ~10 s)")
-    demo.add_arguments(p)
-    p.set_defaults(func=demo.run)
+    add_command(sub, "demo", "the shipped policy with and without NUDGE (table + figures, ~5 s)", demo)
