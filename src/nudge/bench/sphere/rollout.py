@@ -65,7 +65,7 @@ def rollout(planner: Planner, episodes: Episodes, task: SphereTask, robot, seed:
     planner.reset(episodes)
     qs, chunks = [q.clone()], []
     n_plans = -(-task.max_steps // task.exec_steps)
-    bar = tqdm(total=n_plans, desc=getattr(planner, "name", "planner"), unit="plan", disable=not progress, leave=False)
+    bar = tqdm(total=n_plans, desc=getattr(planner, "name", "planner"), unit="plan", disable=None if progress else True, leave=False)  # None: only on a terminal
     for step in range(task.max_steps):
         if step % task.exec_steps == 0:
             noise = torch.randn(E, H, robot.n_q, generator=gen)
