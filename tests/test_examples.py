@@ -44,3 +44,13 @@ def test_custom_sampler_example(monkeypatch, capsys):
     contact = {(r[0], r[1]): int(r[2]) for r in rows}
     assert contact[("ddim", "off")] == 8 and contact[("flow", "off")] == 8
     assert contact[("ddim", "NUDGE")] == 0 and contact[("flow", "NUDGE")] == 0
+
+
+def test_pretrained_policy_example(monkeypatch, capsys):
+    pytest.importorskip("safetensors")
+    monkeypatch.setattr(sys, "argv", ["pretrained_policy.py"])
+    with pytest.raises(SystemExit) as exc:
+        runpy.run_path(str(REPO / "examples" / "pretrained_policy.py"), run_name="__main__")
+    assert exc.value.code == 0
+    rows = {line.split()[0]: line.split() for line in capsys.readouterr().out.splitlines()[2:]}
+    assert int(rows["unguided"][1]) > 0 and rows["NUDGE"][1] == "0"
