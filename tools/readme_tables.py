@@ -1,7 +1,8 @@
 """Copy the benchmark tables from benchmarks/results/*.md into the README and docs/*.md.
 
 Those files hold ``<!-- results:NAME -->`` ... ``<!-- /results:NAME -->`` blocks; each is
-replaced by the table (and the command/machine line) of ``benchmarks/results/NAME.md``,
+replaced by the table (and the command/machine line) of ``benchmarks/results/NAME.md``
+(NAME may name a sub-folder's file, e.g. ``sphere_no_augmentation/sphere``),
 so no page carries a number that no run produced.
 
     python tools/readme_tables.py
@@ -23,7 +24,7 @@ def block(name: str) -> str:
 def main() -> int:
     for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
         text = page.read_text()
-        names = re.findall(r"<!-- results:(\w+) -->", text)
+        names = re.findall(r"<!-- results:([\w/]+) -->", text)
         for name in names:
             pattern = re.compile(rf"(<!-- results:{name} -->\n).*?(<!-- /results:{name} -->)", re.S)
             text = pattern.sub(lambda m: m.group(1) + block(name) + "\n" + m.group(2), text)
