@@ -199,14 +199,18 @@ class Guide:
         return (check_tensor(A0_hat, "A0_hat", last_dims=(None, d), expected=f"[..., H, {d}]"),
                 check_tensor(q_t, "q_t", last_dims=(n_q,), expected=f"[..., {n_q}]"))
 
-    def _step(self, A: torch.Tensor, q_t: torch.Tensor, w: float):
+    def _cost_and_grad(self, A: torch.Tensor, q_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(C [...], dC/dA [..., H, d])`` for already-checked inputs (the hot path)."""
         dec = self.decoder
         if isinstance(dec, ActionDecoder):  # inputs already checked: skip the re-check
             q, ctx = dec._decode(dec.physical(A), q_t)
         else:
             q, ctx = dec(A, q_t)
         value, grad_q = self.cost._evaluate(q, None)  # q comes from checked inputs
-        grad_A = self.decoder.pullback(ctx, grad_q)
+        return value, dec.pullback(ctx, grad_q)
+
+    def _step(self, A: torch.Tensor, q_t: torch.Tensor, w: float):
+        value, grad_A = self._cost_and_grad(A, q_t)
         A0_tilde = A - w * grad_A
         if self.clip is not None:
             A0_tilde = A0_tilde.clamp(self.clip[0], self.clip[1])

@@ -57,10 +57,7 @@ class ProbeGuide(Guide):
         self.grad_clip = float(grad_clip)
 
     def _step(self, A: torch.Tensor, q_t: torch.Tensor, w: float):
-        dec = self.decoder
-        q, ctx = dec(A, q_t)
-        value, grad_q = self.cost._evaluate(q, None)
-        g = dec.pullback(ctx, grad_q)
+        value, g = self._cost_and_grad(A, q_t)
         norm = g.flatten(-2).norm(dim=-1)[..., None, None]
         g = g * (self.grad_clip / norm.clamp_min(self.grad_clip))
         return value, g, A - w * g
