@@ -38,7 +38,7 @@ def tiny(robot, tmp_path_factory):
 
 def test_dataset_windows_hold_at_the_goal(robot):
     demos = generate_demos(robot, TASK, n=3, seed=2, progress=False)
-    q, g, dq = build_dataset(robot, demos, 16, hold=8)
+    q, g, dq = build_dataset(demos, 16, hold=8)
     n = [len(demos.path(i)) - 1 for i in range(3)]
     assert q.shape[0] == sum(k + 1 + 8 for k in n) and dq.shape[1:] == (16, 7)
     path = torch.as_tensor(demos.path(0))

@@ -155,6 +155,7 @@ def denoising_figure(policy, episodes: Episodes, record: dict, png: str | Path, 
     from matplotlib import cm
 
     from .methods import episode_world
+    from .rollout import replan_noise
 
     task, robot = policy.task, policy.robot
     hit = record["methods"]["Vanilla"]["per_episode"]["collided"]
@@ -173,9 +174,7 @@ def denoising_figure(policy, episodes: Episodes, record: dict, png: str | Path, 
         q0 = ep.q_start.float()
     goal = ep.p_goal.float()
     # the very noise the rollout drew for this episode at replan r (rollout's generator, seed 0)
-    gen = torch.Generator().manual_seed(0)
-    for _ in range(r + 1):
-        noise = torch.randn(len(episodes), task.horizon, robot.n_q, generator=gen)[e:e + 1]
+    noise = replan_noise(len(episodes), task, robot.n_q, seed=0, r=r)[e:e + 1]
     cost = nudge.CollisionCost(robot.with_spheres("arm_hand"), episode_world(ep), d_safe=record["d_safe"])
     guide = nudge.Guide(cost, policy.decoder(), rho=rho, kappa=record["kappa"])
     dec = policy.decoder()

@@ -20,6 +20,11 @@ from .task import Episodes
 __all__ = ["Vanilla", "Nudge", "PostProjected", "OmniGuideStyle", "RailStyle", "episode_world"]
 
 
+def _deltas(q: torch.Tensor, q_traj: torch.Tensor) -> torch.Tensor:
+    """Joint path ``q_traj [E, H, 7]`` planned from ``q [E, 7]`` -> the deltas that execute it."""
+    return torch.diff(torch.cat([q[:, None], q_traj], dim=1), dim=1)
+
+
 def episode_world(episodes: Episodes) -> BoxPerRow:
     """Each episode's box as one per-row SDF (float64 masters)."""
     return BoxPerRow(episodes.box_center, episodes.box_half)
@@ -84,7 +89,7 @@ class PostProjected:
     def plan(self, q, p_goal, noise):
         q_traj = self.policy.decoder()(self.policy.sample(q, p_goal, noise=noise), q)[0]
         q_proj = self.proj.project(q_traj)
-        return torch.diff(torch.cat([q[:, None], q_proj], dim=1), dim=1)
+        return _deltas(q, q_proj)
 
 
 class OmniGuideStyle:
@@ -121,4 +126,4 @@ class RailStyle:
         out, safe = self.filter.filter(q_traj, q, self.executed)
         self.executed = self.policy.task.exec_steps
         self.rejected += int((~safe).sum())
-        return torch.diff(torch.cat([q[:, None], out], dim=1), dim=1)
+        return _deltas(q, out)

@@ -103,14 +103,13 @@ class SpherePolicy(nn.Module):
         self.register_buffer("q_mid", (lo + hi) / 2)
         self.register_buffer("q_half", (hi - lo) / 2)
         self.register_buffer("center", task.center_t().float())
-
-    @property
-    def normalizer(self) -> Normalizer:
-        return Normalizer.from_stats({"min": self.action_min.tolist(), "max": self.action_max.tolist()}, "min_max")
+        self.normalizer = Normalizer.from_stats({"min": self.action_min.tolist(), "max": self.action_max.tolist()},
+                                                "min_max")
+        self._decoder = JointDelta(robot, normalizer=self.normalizer)
 
     def decoder(self) -> JointDelta:
-        """The guide's action decoder: normalized deltas -> joints ``q_t + cumsum``."""
-        return JointDelta(self.robot, normalizer=self.normalizer)
+        """The guide's action decoder: normalized deltas -> joints ``q_t + cumsum`` (built once)."""
+        return self._decoder
 
     def features(self, q: torch.Tensor, p_goal: torch.Tensor) -> torch.Tensor:
         """Observation features ``[B, 16]``: joints scaled by their limits, TCP, goal and goal - TCP (sphere units)."""

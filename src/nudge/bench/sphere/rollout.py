@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from .task import Episodes, SphereTask
 
-__all__ = ["Planner", "Rollout", "rollout", "evaluate", "METRICS"]
+__all__ = ["Planner", "Rollout", "rollout", "replan_noise", "evaluate", "METRICS"]
 
 METRICS = ("success", "reach", "coll_ep", "coll_rate", "on_sphere", "sphere_err_cm")
 
@@ -54,12 +54,27 @@ class Rollout:
     chunks: torch.Tensor
 
 
+def _noise_draws(E: int, task: SphereTask, n_q: int, seed: int):
+    """The initial noise of replan 0, 1, ... for ``E`` episodes (the order every rollout uses)."""
+    gen = torch.Generator().manual_seed(seed)
+    while True:
+        yield torch.randn(E, task.horizon, n_q, generator=gen)
+
+
+def replan_noise(E: int, task: SphereTask, n_q: int, seed: int, r: int) -> torch.Tensor:
+    """``[E, H, n_q]``: the noise :func:`rollout` with ``seed`` gives the planner at replan ``r``."""
+    draws = _noise_draws(E, task, n_q, seed)
+    for _ in range(r):
+        next(draws)
+    return next(draws)
+
+
 def rollout(planner: Planner, episodes: Episodes, task: SphereTask, robot, seed: int = 0,
             progress: bool = True) -> Rollout:
     """Run ``planner`` on every episode for ``task.max_steps`` control steps."""
-    E, H = len(episodes), task.horizon
+    E = len(episodes)
     lo, hi = robot.lower_limits.float(), robot.upper_limits.float()
-    gen = torch.Generator().manual_seed(seed)
+    draws = _noise_draws(E, task, robot.n_q, seed)
     q = episodes.q_start.float().clone()
     goal = episodes.p_goal.float()
     planner.reset(episodes)
@@ -68,7 +83,7 @@ def rollout(planner: Planner, episodes: Episodes, task: SphereTask, robot, seed:
     bar = tqdm(total=n_plans, desc=getattr(planner, "name", "planner"), unit="plan", disable=None if progress else True, leave=False)  # None: only on a terminal
     for step in range(task.max_steps):
         if step % task.exec_steps == 0:
-            noise = torch.randn(E, H, robot.n_q, generator=gen)
+            noise = next(draws)
             chunk = planner.plan(q, goal, noise).float()
             chunks.append(chunk)
             bar.update(1)

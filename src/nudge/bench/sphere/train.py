@@ -26,6 +26,7 @@ import copy
 import json
 import math
 import time
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -34,9 +35,7 @@ from tqdm import tqdm
 from .demos import Demos
 from .policy import ChunkDenoiser, SpherePolicy
 
-__all__ = ["TrainConfig", "build_dataset", "train"]
-
-from dataclasses import asdict, dataclass
+__all__ = ["TrainConfig", "build_dataset", "recovery_chunk", "train"]
 
 
 @dataclass
@@ -58,7 +57,7 @@ class TrainConfig:
     recover_steps: int = 8
 
 
-def build_dataset(policy_robot, demos: Demos, horizon: int, hold: int):
+def build_dataset(demos: Demos, horizon: int, hold: int):
     """All training states: ``q [M, 7]``, ``p_goal [M, 3]``, ``deltas [M, H, 7]`` (float32)."""
     n = torch.as_tensor(demos.offsets[1:] - demos.offsets[:-1] - 1)          # moving steps per path
     N, L = len(demos), int(n.max()) + 1 + horizon + hold
@@ -106,7 +105,7 @@ def train(robot, demos: Demos, out: str | Path, cfg: TrainConfig = TrainConfig()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     H = demos.task.horizon
-    q, p_goal, dq = build_dataset(robot, demos, H, cfg.hold)
+    q, p_goal, dq = build_dataset(demos, H, cfg.hold)
     margin = 3 * cfg.state_noise / min(cfg.recover_steps, H)   # min-max stats cover the corrective deltas
     a_min, a_max = dq.amin(dim=(0, 1)) - margin, dq.amax(dim=(0, 1)) + margin
     net = ChunkDenoiser(horizon=H, action_dim=7, cond_dim=16, hidden=cfg.hidden, depth=cfg.depth)
