@@ -56,6 +56,27 @@ def test_invalid_pixels_are_dropped(depth):
     assert P.shape[0] == n_ok - n_bad and torch.isfinite(P).all()
 
 
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), float("-inf")])
+@pytest.mark.parametrize("stride", [1, 2])
+def test_strict_filter_raises_on_nonfinite_depth(depth, value, stride):
+    valid = valid_depth_mask(depth, INTR)[1]
+    r, c = (valid[:, 2:-2] & valid[:, 1:-3] & valid[:, 3:-1]).nonzero()[len(valid) // 2].tolist()
+    bad = depth.clone()
+    bad[r, c + 1:c + 4] = value  # three valid pixels in a row
+    strict = DepthFilter(nonfinite="raise")
+    with pytest.raises(ValueError, match=r"depth has 3 non-finite .*nonfinite='drop'"):
+        depth_to_points(frame(bad), strict, stride=stride) if stride == 1 else \
+            VoxelESDF.from_depth(frame(bad), (0, -0.5, 0), extent=(1, 1, 1), depth_filter=strict, stride=stride)
+    # Finite depth passes the strict filter unchanged; the default drops the bad pixels.
+    assert torch.equal(depth_to_points(frame(depth), strict), depth_to_points(frame(depth)))
+    assert depth_to_points(frame(bad)).shape[0] == depth_to_points(frame(depth)).shape[0] - 3
+
+
+def test_nonfinite_option_is_checked():
+    with pytest.raises(ValueError, match="nonfinite must be 'drop' or 'raise'"):
+        DepthFilter(nonfinite="ignore")
+
+
 @pytest.mark.parametrize("fill", [0.0, float("nan"), -0.5, 10.0])
 def test_all_invalid_depth_gives_an_empty_map(fill):
     d = torch.full((INTR.height, INTR.width), fill)

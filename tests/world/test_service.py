@@ -220,6 +220,32 @@ def test_server_skips_malformed_frames_and_keeps_serving(server):
     assert server.handle(frame_message(depth_frame())) is not None
 
 
+def test_rejected_frame_does_not_poison_the_other_cameras():
+    from nudge.world import DepthFilter
+
+    strict = DepthFilter(nonfinite="raise")
+    srv = EsdfServer(LOOPBACK, LOOPBACK, max_age=5.0, depth_filter=strict, **GRID)
+    try:
+        f = depth_frame()
+        d = f.depth.clone()
+        d[5, 5] = float("nan")
+        nan_frame = DepthFrame(d, f.intrinsics, f.T_world_camera, stamp=f.stamp, camera_id="cam1")
+        assert srv.handle(frame_message(nan_frame)) is None
+        assert srv.errors == 1 and "non-finite" in srv.last_error
+        # cam0's next frame builds a map of cam0 alone: the rejected cam1 frame was not kept.
+        e = srv.handle(frame_message(f))
+        ref = VoxelESDF.from_depth(f, GRID["origin"], extent=GRID["extent"], depth_filter=strict)
+        assert e is not None and srv.errors == 1 and torch.equal(e.values, ref.values)
+    finally:
+        srv.stop()
+    # The default server treats the same pixel as no return.
+    srv = EsdfServer(LOOPBACK, LOOPBACK, max_age=5.0, **GRID)
+    try:
+        assert srv.handle(frame_message(nan_frame)) is not None and srv.errors == 0
+    finally:
+        srv.stop()
+
+
 def test_removed_obstacle_disappears_with_the_next_frame(server):
     p = torch.tensor([[0.50, -0.10, 0.35]])  # centre of the box that will be removed
     e1 = server.handle(frame_message(depth_frame()))
@@ -312,6 +338,7 @@ def test_cli_arguments_parse():
     add_arguments(p)
     a = p.parse_args(["--frames", "tcp://127.0.0.1:7000", "--voxel-size", "0.05", "--extent", "1", "1", "1"])
     assert a.voxel_size == 0.05 and a.extent == [1.0, 1.0, 1.0] and a.snapshots == "tcp://*:5556"
+    assert a.nonfinite == "drop" and p.parse_args(["--nonfinite", "raise"]).nonfinite == "raise"
 
 
 def test_client_rejects_bad_budgets():

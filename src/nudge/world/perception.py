@@ -9,13 +9,17 @@ ray length). ``T_world_camera [4, 4]`` maps camera-frame points to the world fra
 Invalid pixels (dropped, and saying nothing about free space): 0, NaN, negative,
 ``+inf``, below ``min_depth`` or beyond ``max_depth``, flying pixels (a jump of more
 than ``flying_threshold * depth`` to a valid 4-neighbour, i.e. the smeared pixels at
-depth edges), and pixels excluded by a mask or label. NaN is treated as "no return"
-(what RGB-D drivers emit), not as an error. Depth in millimetres and implausible
-intrinsics are caught by range checks (``ValueError``).
+depth edges), and pixels excluded by a mask or label. By default NaN and ``inf`` are
+treated as "no return" (what RGB-D drivers emit for pixels without a measurement), not
+as an error; ``DepthFilter(nonfinite="raise")`` makes any non-finite pixel a
+``ValueError`` naming the depth image, for pipelines where NaN can only mean a bug
+upstream. Depth in millimetres and implausible intrinsics are caught by range checks
+(``ValueError``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -92,8 +96,12 @@ class DepthFilter:
     """Metres per depth unit (0.001 for millimetre uint16 images)."""
     max_plausible: float = 20.0
     """Range check: a median valid depth (after scaling) above this raises (millimetres?)."""
+    nonfinite: str = "drop"
+    """NaN / inf pixels: ``"drop"`` (no return, the drivers' convention) or ``"raise"``."""
 
     def __post_init__(self) -> None:
+        if self.nonfinite not in ("drop", "raise"):
+            raise ValueError(f"nonfinite must be 'drop' or 'raise', got {self.nonfinite!r}")
         if not (0 <= self.min_depth < self.max_depth and math.isfinite(self.max_depth)):
             raise ValueError(f"need 0 <= min_depth < max_depth < inf, got {self.min_depth}, {self.max_depth}")
         if not (self.flying_threshold >= 0 and self.depth_scale > 0 and self.max_plausible > 0):
@@ -132,6 +140,12 @@ def _as_depth(depth: object, K: PinholeIntrinsics, scale: float) -> torch.Tensor
     return d * scale if scale != 1.0 else d
 
 
+def _raise_nonfinite(finite: torch.Tensor) -> None:
+    if not bool(finite.all()):
+        raise ValueError(f"depth has {int((~finite).sum())} non-finite (NaN/inf) pixel(s) of {finite.numel()}; "
+                         f"pass DepthFilter(nonfinite='drop') to treat them as no return")
+
+
 def valid_depth_mask(depth: torch.Tensor, K: PinholeIntrinsics, flt: DepthFilter = DepthFilter()) -> torch.Tensor:
     """``depth [H, W]`` -> ``(z [H, W] metres, valid [H, W] bool)`` (module doc).
 
@@ -139,7 +153,10 @@ def valid_depth_mask(depth: torch.Tensor, K: PinholeIntrinsics, flt: DepthFilter
     (likely millimetres: pass ``depth_scale=0.001``).
     """
     z = _as_depth(depth, K, flt.depth_scale)
-    ok = torch.isfinite(z) & (z > 0)
+    fin = torch.isfinite(z)
+    if flt.nonfinite == "raise":
+        _raise_nonfinite(fin)
+    ok = fin & (z > 0)
     n_ok = int(ok.sum())
     if n_ok and int((z > flt.max_plausible).sum()) * 2 > n_ok:  # median above max_plausible
         raise ValueError(f"depth: most valid depths exceed {flt.max_plausible} m (median above it); "
@@ -177,11 +194,13 @@ def _frame_mask(frame: DepthFrame, flt: DepthFilter, stride: int) -> tuple[torch
     z, valid = valid_depth_mask(frame.depth, K, flt) if stride == 1 else (None, None)
     if stride > 1:
         z = _as_depth(frame.depth, K, flt.depth_scale)
+        if flt.nonfinite == "raise":  # every pixel, not only the strided ones
+            _raise_nonfinite(torch.isfinite(z))
         sub = PinholeIntrinsics(K.fx / stride, K.fy / stride, K.cx / stride, K.cy / stride,
                                 len(range(0, K.width, stride)), len(range(0, K.height, stride)))
         # Neighbours are ``stride`` pixels apart: the same per-pixel relative jump is ``stride`` times larger.
-        z, valid = valid_depth_mask(z[::stride, ::stride], sub, DepthFilter(
-            flt.min_depth, flt.max_depth, flt.flying_threshold * stride, 1.0, flt.max_plausible))
+        z, valid = valid_depth_mask(z[::stride, ::stride], sub, dataclasses.replace(
+            flt, flying_threshold=flt.flying_threshold * stride, depth_scale=1.0))
     if frame.exclude is not None:
         ex = torch.as_tensor(frame.exclude, dtype=torch.bool, device=valid.device)
         if tuple(ex.shape) != (K.height, K.width):

@@ -157,14 +157,13 @@ class EsdfServer:
         """Ingest one frame message, rebuild and publish; returns the snapshot (None if bad)."""
         try:
             frame, q = parse_frame(buf)
-            self._latest[frame.camera_id] = (frame, q)
-            newest = max(f.stamp for f, _ in self._latest.values())
-            self._latest = {k: v for k, v in self._latest.items() if newest - v[0].stamp <= self.max_age}
-            frames = [f for f, _ in self._latest.values()]
-            q = self._latest[frame.camera_id][1]
-            esdf = VoxelESDF.from_depth(frames, self.origin, self.shape, self.voxel_size, band=self.band,
-                                        depth_filter=self.depth_filter,
+            latest = {**self._latest, frame.camera_id: (frame, q)}
+            newest = max(f.stamp for f, _ in latest.values())
+            latest = {k: v for k, v in latest.items() if newest - v[0].stamp <= self.max_age}
+            esdf = VoxelESDF.from_depth([f for f, _ in latest.values()], self.origin, self.shape,
+                                        self.voxel_size, band=self.band, depth_filter=self.depth_filter,
                                         robot=self.robot if q is not None else None, q=q)
+            self._latest = latest  # only a frame that built a map joins the fused set
         except Exception as exc:  # noqa: BLE001 - malformed or out-of-range data: skip, never crash
             self.errors += 1
             self.last_error = str(exc)
@@ -312,6 +311,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-depth", type=float, default=0.1)
     parser.add_argument("--max-depth", type=float, default=3.0)
     parser.add_argument("--depth-scale", type=float, default=1.0, help="metres per depth unit (0.001 for mm)")
+    parser.add_argument("--nonfinite", choices=("drop", "raise"), default="drop",
+                        help="NaN/inf depth pixels: drop as no return, or reject the frame")
     parser.add_argument("--robot", default=None, help="robot for the self-filter (frames carry q)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
 
@@ -326,7 +327,8 @@ def run(args: argparse.Namespace) -> int:
         robot = load_robot(args.robot)
     server = EsdfServer(args.frames, args.snapshots, args.origin, extent=args.extent, voxel_size=args.voxel_size,
                         band=args.band, max_age=args.max_age, robot=robot,
-                        depth_filter=DepthFilter(args.min_depth, args.max_depth, depth_scale=args.depth_scale))
+                        depth_filter=DepthFilter(args.min_depth, args.max_depth, depth_scale=args.depth_scale,
+                                                 nonfinite=args.nonfinite))
     print(f"serve-esdf: frames on {server.frames_address}, snapshots on {server.snapshots_address}, "
           f"grid {server.shape} at {args.voxel_size} m", flush=True)
     try:

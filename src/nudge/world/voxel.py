@@ -143,6 +143,7 @@ class VoxelESDF:
         self.stamp, self.oob = stamp, oob
         self._empty: bool | None = None
         self._cache: dict[tuple[torch.dtype, torch.device], tuple] = {}
+        self._last: tuple | None = None
 
     @classmethod
     def _trusted(cls, values, origin, voxel_size, band, stamp) -> VoxelESDF:
@@ -228,7 +229,11 @@ class VoxelESDF:
 
     def _consts(self, dtype: torch.dtype, device: torch.device):
         """Per (dtype, device): the grid padded by two layers of ``+band`` (flattened),
-        the affine map to padded centre indices, clamp bounds, strides, corner offsets."""
+        the affine map to padded centre indices, the upper clamp bound, strides and
+        corner offsets. The last pair used is kept for a lookup-free hot path."""
+        last = self._last
+        if last is not None and last[0] == dtype and last[1] == device:
+            return last[2]
         key = (dtype, device)
         c = self._cache.get(key)
         if c is None:
@@ -242,14 +247,14 @@ class VoxelESDF:
             A = torch.eye(3, dtype=dtype, device=device) * inv
             off = (torch.tensor(self.origin, dtype=dtype, device=device) * -inv + 1.5).view(3, 1)
             hi = (torch.tensor([nx + 3, ny + 3, nz + 3], dtype=dtype, device=device) - 1e-3).view(3, 1)
-            lo = torch.zeros(3, 1, dtype=dtype, device=device)
             idx_dt = torch.float64 if flat.numel() >= 2**24 else dtype  # exact integer arithmetic
-            # Row c of the corner matrix: strides; plus the corner offset 4 cx + 2 cy + cz.
+            # Corner row 4 cx + 2 cy + cz: the strides, plus the corner's flat offset.
             strides = torch.tensor([py * pz, pz, 1], dtype=idx_dt, device=device).expand(8, 3).contiguous()
             corners = torch.tensor([a * py * pz + b * pz + c for a in (0, 1) for b in (0, 1) for c in (0, 1)],
                                    device=device, dtype=idx_dt).view(8, 1)
-            c = (flat, torch.tensor(inv, dtype=dtype, device=device), A, off, lo, hi, strides, corners)
+            c = (flat, torch.tensor(inv, dtype=dtype, device=device), A, off, hi, strides, corners)
             self._cache[key] = c
+        self._last = (dtype, device, c)
         return c
 
     def distance(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -263,41 +268,56 @@ class VoxelESDF:
         faces the gradient takes the upper cell's one-sided value. Out of bounds: the
         grid is padded by two layers of ``+band`` and the index clamped to the padding
         (module doc), so no read leaves the grid and the field is continuous.
+
+        ``grad`` may be a non-contiguous view (it is computed component-major).
         """
         shape = check_points(points).shape
         P = points.reshape(-1, 3)
-        flat, inv, A, off, lo, hi, strides, corners = self._consts(P.dtype, P.device)
+        consts = self._consts(P.dtype, P.device)
         if self.oob == "raise":
-            u = (P - torch.tensor(self.origin, dtype=P.dtype, device=P.device)) * inv
+            u = (P - torch.tensor(self.origin, dtype=P.dtype, device=P.device)) * consts[1]
             bad = ((u < 0) | (u > torch.tensor(self.shape, dtype=P.dtype, device=P.device))).any(-1)
             if bool(bad.any()):
                 raise ValueError(f"{int(bad.sum())} point(s) lie outside the ESDF grid box "
                                  f"(origin {self.origin}, shape {self.shape}, voxel {self.voxel_size} m)")
-        dist, grad = self._interpolate(P, flat, inv, A, off, lo, hi, strides, corners)
+        dist, grad = self._interpolate(P, *consts)
         return dist.reshape(shape[:-1]), grad.reshape(shape)
 
     @staticmethod
-    def _interpolate(P, flat, inv, A, off, lo, hi, strides, corners):
-        """Trilinear value and gradient of ``P [N, 3]`` (pure tensor code: compiles)."""
-        # Rows layout [k, N] (contiguous along N) keeps every kernel on the fast path.
-        uc = torch.addmm(off, A, P.T).clamp_(lo, hi)  # [3, N] padded centre index
+    def _interpolate(P, flat, inv, A, off, hi, strides, corners):
+        """Trilinear value and gradient of ``P [N, 3]`` -> ``(dist [N], grad [N, 3])``.
+
+        Pure tensor code, component-major (``[k, N]`` rows, contiguous along ``N``) so
+        every kernel runs on its fast path; each pass writes straight into the buffer
+        the next one reads, and ``grad`` is returned as a view of the last buffer.
+        """
+        uc = torch.addmm(off, A, P.T).clamp_min_(0.0)  # [3, N] padded centre index
+        torch.minimum(uc, hi, out=uc)
         i0 = uc.floor()
-        f = uc.sub_(i0)
-        idx = torch.addmm(corners, strides, i0.to(strides.dtype)).to(torch.int32)  # [8, N] flat corner index
-        c = flat.index_select(0, idx.view(-1)).view(8, -1)
-        N = c.shape[1]
-        # Along z (value part and z-difference), then y, then x; one pass carries all four.
-        S = c.new_empty(8, N)  # value(x, y) rows 0-3, dz(x, y) rows 4-7; (x, y) = 00, 01, 10, 11
-        torch.sub(c[1::2], c[0::2], out=S[4:])
-        torch.addcmul(c[0::2], f[2], S[4:], out=S[:4])
-        T = c.new_empty(8, N)  # value x0, x1 | dz x0, x1 | dy x0, x1 | (dy of dz: unused)
-        torch.sub(S[1::2], S[0::2], out=T[4:])
-        torch.addcmul(S[0::2], f[1], T[4:], out=T[:4])
-        T = T[:6]
-        Dx = T[1::2] - T[0::2]  # [3, N]: d/dx of value, dz, dy
-        r = torch.addcmul(T[0::2], f[0], Dx)  # [3, N]: phi, dphi/dz, dphi/dy (index units)
-        grad = torch.stack((Dx[0], r[2], r[1]), -1).mul_(inv)
-        return r[0], grad
+        fx, fy, fz = uc.sub_(i0).unbind(0)
+        idx = torch.addmm(corners, strides, i0.to(strides.dtype)).to(torch.int32)  # [8, N] flat index
+        N = idx.shape[1]
+        C = flat.index_select(0, idx.view(-1)).view(2, 2, 2, N)  # [cx, cy, cz, N]
+        c0, c1 = C.unbind(2)
+        # Along z: S[x, y] = (dV/dz, V).
+        S = C.new_empty(2, 2, 2, N)
+        sd, sv = S.unbind(2)
+        torch.sub(c1, c0, out=sd)
+        torch.addcmul(c0, fz, sd, out=sv)
+        s0, s1 = S.unbind(1)
+        # Along y: T[x] = (y-differences (d2V/dydz: unused, dV/dy), interpolants (dV/dz, V)).
+        T = C.new_empty(2, 2, 2, N)
+        td, ti = T.unbind(1)
+        torch.sub(s1, s0, out=td)
+        torch.addcmul(s0, fy, td, out=ti)
+        t0, t1 = T.view(2, 4, N)[:, 1:].unbind(0)  # (dV/dy, dV/dz, V) at x0, x1
+        # Along x: Z = (x-differences: unused, unused, dphi/dx | dphi/dy, dphi/dz, phi).
+        Z = C.new_empty(2, 3, N)
+        zd, zi = Z.unbind(0)
+        torch.sub(t1, t0, out=zd)
+        torch.addcmul(t0, fx, zd, out=zi)
+        Z = Z.view(6, N)
+        return Z[5], Z[2:5].mul_(inv).T  # index units -> metres
 
     # ------------------------------------------------------------------ utilities
     def to(self, device: torch.device | str) -> VoxelESDF:
