@@ -22,7 +22,9 @@ class SDF(Protocol):
     returns ``(dist [...], grad [..., 3])`` in the dtype and on the device of
     ``points``. ``is_empty`` is True when the field holds no obstacle at all (then
     ``dist`` is ``+inf`` and ``grad`` is zero everywhere), which lets guidance
-    short-circuit to the identity.
+    short-circuit to the identity. The returned tensors may be non-contiguous views
+    (the voxel ESDF computes component-major and returns ``grad`` as a transposed
+    view): use ``reshape``, not ``view``, on them.
     """
 
     @property
