@@ -176,6 +176,51 @@ def test_self_filter_in_from_depth(depth):
     assert int((filt.values.abs() > plain.values.abs() + 1e-6).sum()) > 100
 
 
+def test_each_frame_is_self_filtered_at_its_own_joints(depth):
+    robot = nudge.load_robot("panda")
+    q_here = torch.zeros(robot.n_q, dtype=torch.float64)
+    q_away = q_here.clone()
+    q_away[0] = math.pi  # swung round behind its base, away from the obstacle
+    T = torch.eye(4, dtype=torch.float64)
+    T[:3, 3] = torch.tensor([0.55, 0.15, 0.0])  # base under the 8 cm sphere obstacle
+    kw = dict(origin=(-0.2, -0.6, -0.1), extent=(1.4, 1.2, 0.8), robot=robot, T_world_base=T)
+    at_here = VoxelESDF.from_depth(frame(depth), q=q_here, **kw)
+    at_away = VoxelESDF.from_depth(frame(depth), q=q_away, **kw)
+    assert not torch.equal(at_here.values, at_away.values)  # the joints matter in this scene
+    # Camera A captured at q_here; camera B (newer, every pixel masked) at q_away.
+    a = frame(depth, camera_id="A", stamp=1.0, q=q_here)
+    b = frame(depth, camera_id="B", stamp=2.0, q=q_away, exclude=torch.ones_like(depth, dtype=torch.bool))
+    fused = VoxelESDF.from_depth([a, b], q=q_away, **kw)  # the builder's q only for frames without one
+    assert torch.equal(fused.values, at_here.values)
+
+
+def test_flying_pixels_in_a_single_row_image():
+    K = PinholeIntrinsics(fx=40.0, fy=0.3, cx=4.5, cy=0.0, width=10, height=1)
+    row = torch.tensor([[1.0, 1.0, 1.0, 1.0, 1.5, 2.0, 2.0, 2.0, 2.0, 2.0]])
+    valid = valid_depth_mask(row, K, DepthFilter(flying_threshold=0.05))[1][0]
+    assert valid.tolist() == [True, True, True, False, False, False, True, True, True, True]
+
+
+def test_uint16_and_bool_labels_and_flipped_numpy_images(depth):
+    labels = torch.zeros(depth.shape, dtype=torch.int64)
+    labels[:, :100] = 3
+    ref = depth_to_points(frame(depth, labels=labels, exclude_labels=(3,)))
+    for lab in (labels.numpy().astype(np.uint16), torch.from_numpy(labels.numpy().astype(np.uint16)),
+                labels.to(torch.uint8), labels.numpy().astype(np.uint32)):
+        assert torch.equal(depth_to_points(frame(depth, labels=lab, exclude_labels=(3,))), ref)
+    flags = labels == 3
+    assert torch.equal(depth_to_points(frame(depth, labels=flags, exclude_labels=(True,))), ref)
+    # A depth image flipped twice with numpy (negative strides) is the original image.
+    flipped = np.ascontiguousarray(depth.numpy()[::-1])[::-1]
+    assert torch.equal(depth_to_points(DepthFrame(flipped, INTR, torch.from_numpy(T0))), depth_to_points(frame(depth)))
+
+
+@pytest.mark.parametrize("stride", [0, -1, 321])
+def test_bad_strides_raise(depth, stride):
+    with pytest.raises(ValueError, match="stride must be 'auto' or an integer"):
+        VoxelESDF.from_depth(frame(depth), (0, -0.5, 0), extent=(1, 1, 1), stride=stride)
+
+
 def test_several_cameras_fill_one_map():
     fr = [DepthFrame(torch.from_numpy(ray_cast(INTR, look_at(e, TARGET))).float(), INTR,
                      torch.from_numpy(look_at(e, TARGET)), stamp=float(i)) for i, e in

@@ -29,6 +29,7 @@ from nudge.world.wire import (
     encode,
     frame_message,
     parse_frame,
+    parse_snapshot,
     snapshot_message,
 )
 
@@ -264,6 +265,177 @@ def test_wire_format_round_trip_and_errors():
             decode(buf)
     with pytest.raises(ProtocolError):
         parse_frame(encode("depth", dict(fx="a"), np.zeros((2, 2), np.float32)))
+
+
+def _raw(header: dict, payload: bytes = b"") -> bytes:
+    import json
+    import struct
+
+    h = json.dumps(header).encode() if isinstance(header, dict) else header
+    return b"NUDGE\x01" + struct.pack("<I", len(h)) + h + payload
+
+
+def test_wire_rejects_hostile_headers_with_protocol_errors():
+    good = dict(kind="depth", dtype="float32", shape=[2, 2])
+    hostile = [
+        b"[" * 60000,  # nesting deep enough to overflow the JSON parser's recursion
+        dict(good, shape=[2 ** 32, 2 ** 32, 4]),  # the product must not wrap to 0
+        dict(good, shape=[2.9, 2]), dict(good, shape=[True, 2]), dict(good, shape="22"), dict(good, dtype="int8"),
+    ]
+    for h in hostile:
+        with pytest.raises(ProtocolError):
+            decode(_raw(h, np.zeros((2, 2), np.float32).tobytes()))
+    ok = decode(frame_message(depth_frame(stamp=1.0)))[0]
+    for field, value in [("stamp", 10 ** 400), ("stamp", float("nan")), ("width", 320.9), ("q", 5), ("q", None),
+                         ("q", [0.1, float("nan")]), ("camera_id", [1, 2]), ("T_world_camera", [True] * 16)]:
+        h = dict(ok, **{field: value})
+        h.pop("kind"), h.pop("dtype"), h.pop("shape")
+        msg = encode("depth", h, np.zeros((INTR.height, INTR.width), np.float32)) if field != "stamp" or \
+            value == value and value != 10 ** 400 else _raw(dict(h, kind="depth", dtype="float32",
+                                                                  shape=[INTR.height, INTR.width]),
+                                                            np.zeros((INTR.height, INTR.width), np.float32).tobytes())
+        with pytest.raises(ProtocolError, match=field):
+            parse_frame(msg)
+    esdf = decode(snapshot_message(_small_esdf(), 3))[0]
+    for field, value in [("seq", 1.7), ("origin", [True, 0, 0]), ("voxel_size", "0.02")]:
+        h = {k: v for k, v in esdf.items() if k not in ("kind", "dtype", "shape")}
+        h[field] = value
+        with pytest.raises(ProtocolError, match=field):
+            parse_snapshot(encode("esdf", h, np.zeros((4, 4, 4), np.float32)))
+    # The sender takes numpy scalars (JSON cannot).
+    K = INTR
+    K64 = type(K)(np.float64(K.fx), K.fy, K.cx, K.cy, np.int64(K.width), np.int64(K.height))
+    f = depth_frame(stamp=np.float32(2.5))
+    assert parse_frame(frame_message(DepthFrame(f.depth, K64, f.T_world_camera, stamp=f.stamp)))[0].stamp == 2.5
+
+
+def test_server_fuses_the_newest_frame_of_every_camera_from_a_backlog():
+    srv = EsdfServer(LOOPBACK, LOOPBACK, max_age=5.0, **GRID)  # not serving yet: frames queue up
+    try:
+        sender = DepthSender(srv.frames_address, hwm=10)
+        t_end = time.monotonic() + 2.0
+        while not sender.send(frame_named("A", 1.0)) and time.monotonic() < t_end:  # until connected
+            time.sleep(0.01)
+        for f in (frame_named("B", 1.0), frame_named("A", 2.0), frame_named("B", 2.0), frame_named("C", 2.0)):
+            assert sender.send(f)
+            time.sleep(0.02)
+        time.sleep(0.2)
+        srv.serve(max_frames=1)
+        assert sorted(srv._latest) == ["A", "B", "C"] and all(f.stamp == BASE + 2.0 for f in srv._latest.values())
+    finally:
+        sender.close()
+        srv.stop()
+
+
+BASE = time.time() - 10.0  # recent: within any max_age the tests use
+
+
+def frame_named(camera_id: str, stamp: float) -> DepthFrame:
+    f = depth_frame(stamp=BASE + stamp)
+    return DepthFrame(f.depth, f.intrinsics, f.T_world_camera, stamp=f.stamp, camera_id=camera_id)
+
+
+def test_future_and_out_of_order_frames_are_rejected_without_evicting_others(server):
+    now = time.time()
+    assert server.handle(frame_message(frame_named("A", 5.0))) is not None
+    future = DepthFrame(depth_frame().depth, INTR, torch.from_numpy(T0), stamp=now + 3600, camera_id="B")
+    assert server.handle(frame_message(future)) is None and "future" in server.last_error
+    assert server.handle(frame_message(frame_named("A", 4.0))) is None and "out of order" in server.last_error
+    assert server.handle(frame_message(frame_named("C", 5.5))) is not None
+    assert sorted(server._latest) == ["A", "C"] and server.errors == 2
+
+
+def test_future_stamped_snapshot_means_no_guidance():
+    pub, addr = _fake_pub()
+    client = EsdfClient(addr, timeout_s=0.01, max_age_s=0.5)
+
+    def got(s):
+        pub.send(snapshot_message(_small_esdf(stamp=time.time() + 3600), 1))
+        return s.seq == 1
+
+    s = wait_for(client, got)
+    assert not s.ok and "future" in s.reason and s.world.is_empty
+    pub.close(0)
+    client.close()
+
+
+def test_refresh_from_several_threads_is_safe():
+    pub, addr = _fake_pub()
+    client = EsdfClient(addr, timeout_s=0.002, max_age_s=5.0)
+    stop, failures, seen = threading.Event(), [], set()
+
+    def publisher():
+        seq = 0
+        while not stop.is_set():
+            seq += 1
+            pub.send(snapshot_message(VoxelESDF(torch.full((20, 20, 20), seq * 1e-4), (0, 0, 0), 0.02, band=10.0,
+                                                stamp=time.time()), seq))
+            time.sleep(0.001)
+
+    def refresher():
+        world = LiveWorld(client)
+        P = torch.rand(100, 3) * 0.3 + 0.05
+        while not stop.is_set():
+            try:
+                s = world.refresh()
+                if s.ok:
+                    d = world.distance(P)[0]
+                    if not (torch.all(d == d[0]) and abs(float(d[0]) - s.seq * 1e-4) < 1e-6):
+                        failures.append(s.seq)
+                    seen.add(s.seq)
+            except Exception as exc:  # noqa: BLE001
+                failures.append(exc)
+
+    threads = [threading.Thread(target=publisher, daemon=True)] + [
+        threading.Thread(target=refresher, daemon=True) for _ in range(4)]
+    for t in threads:
+        t.start()
+    time.sleep(1.0)
+    stop.set()
+    for t in threads:
+        t.join(2)
+    assert not failures and len(seen) > 3
+    pub.close(0)
+    client.close()
+
+
+def test_snapshot_returns_within_its_budget_and_first_query_is_fast():
+    pub, addr = _fake_pub()
+    client = EsdfClient(addr, timeout_s=0.005, max_age_s=5.0)
+    big = VoxelESDF(torch.full((160, 160, 120), 0.05), (0, 0, 0), 0.02, stamp=time.time())
+    msg = snapshot_message(big, 1)
+
+    def got(s):
+        pub.send(msg)
+        return s.ok
+
+    wait_for(client, got)
+    times = []
+    for _ in range(20):
+        t0 = time.perf_counter()
+        s = client.snapshot()
+        times.append(time.perf_counter() - t0)
+    # The receiver thread parsed and padded the grid: the control loop only reads a reference.
+    assert s.ok and max(times) < 0.005
+    assert (torch.float32, torch.device("cpu")) in s.world._cache
+    pub.close(0)
+    client.close()
+
+
+def test_server_and_client_configuration_is_checked():
+    for kw in (dict(max_age=float("nan")), dict(max_age=-1.0), dict(band=0.0), dict(max_future=float("inf"))):
+        with pytest.raises(ValueError):
+            EsdfServer(LOOPBACK, LOOPBACK, **GRID, **kw)
+    for kw in (dict(timeout_s=float("inf")), dict(timeout_s=1e9), dict(max_age_s=float("nan")),
+               dict(max_future_s=-1.0)):
+        with pytest.raises(ValueError, match="timeout_s"):
+            EsdfClient("tcp://127.0.0.1:1", **kw)
+
+
+def test_sender_reports_dropped_frames_when_no_server_is_connected():
+    sender = DepthSender("tcp://127.0.0.1:1")  # nobody listens there
+    assert sender.send(depth_frame()) is False
+    sender.close()
 
 
 def test_concurrent_updates_and_queries_see_one_consistent_snapshot():

@@ -121,10 +121,12 @@ def test_from_points_sign_convention_and_exactness():
     assert float((e2.values.reshape(-1)[inb].double() - (d[inb] - 0.01)).abs().max()) <= half_diag + 1e-6
 
 
-@pytest.mark.parametrize("vs", [0.0, -0.02, float("nan")])
+@pytest.mark.parametrize("vs", [0.0, -0.02, float("nan"), float("inf"), 1e-40, 5e-6])
 def test_voxel_size_must_be_positive(vs):
     with pytest.raises(ValueError, match="voxel_size"):
         VoxelESDF.from_points(torch.zeros(1, 3), (0, 0, 0), (10, 10, 10), voxel_size=vs)
+    with pytest.raises(ValueError, match="voxel_size"):
+        VoxelESDF(torch.full((4, 4, 4), 0.05), (0, 0, 0), vs)
 
 
 def test_memory_budget_and_rounding():
@@ -161,6 +163,25 @@ def test_queries_outside_the_grid_are_free_and_never_read_out_of_bounds():
     with pytest.raises(ValueError, match="outside the ESDF grid"):
         strict.distance(far)
     assert strict.distance(torch.zeros(1, 3))[0].shape == (1,)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_long_axes_clamp_inside_the_padding(dtype):
+    # 40,000 voxels along z: ``n + 3`` is above 2**15, where float32 spacing is 2**-8.
+    e = VoxelESDF(torch.full((2, 2, 40000), 0.05), (0, 0, 0), 0.02)
+    P = torch.tensor([[0.02, 0.02, 805.0], [0.02, 0.02, 800.04], [0.02, 0.02, -5.0]], dtype=dtype)
+    d, g = e.distance(P)
+    assert torch.all(d == e.band) and torch.all(g == 0)  # beyond the grid: free, no out-of-bounds read
+
+
+def test_points_that_require_grad_get_the_analytic_gradient():
+    g = torch.Generator().manual_seed(3)
+    e = VoxelESDF(torch.rand(6, 5, 7, generator=g, dtype=torch.float64) * 0.1 - 0.05, (0, 0, 0), 0.05)
+    P = (torch.rand(30, 3, generator=g, dtype=torch.float64) * 0.25).requires_grad_()
+    assert torch.autograd.gradcheck(lambda p: e.distance(p)[0], (P,))
+    d, grad = e.distance(P)
+    (back,) = torch.autograd.grad(d.sum(), P)
+    assert torch.equal(back, grad) and not grad.requires_grad  # grad itself is not differentiated
 
 
 def test_dtype_batch_shape_and_inference_mode():

@@ -24,6 +24,7 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
 __all__ = [
@@ -116,6 +117,9 @@ class DepthFrame:
     ``depth [H, W]`` (depth units, see ``DepthFilter.depth_scale``), ``T_world_camera
     [4, 4]``, ``stamp`` capture time (seconds), ``exclude [H, W]`` bool (True = drop the
     pixel: robot, target, table masks), or ``labels [H, W]`` int with ``exclude_labels``.
+    ``q [n_q]``: the robot's joints at capture time; with a robot given to the builder,
+    this frame's points are self-filtered at these joints (frames without ``q`` use the
+    builder's ``q``), so cameras captured at different times are each filtered right.
     """
 
     depth: torch.Tensor
@@ -126,11 +130,17 @@ class DepthFrame:
     labels: torch.Tensor | None = None
     exclude_labels: tuple[int, ...] = ()
     camera_id: str = "cam0"
+    q: Sequence[float] | torch.Tensor | None = None
     meta: dict = field(default_factory=dict)
 
 
+def _as_tensor(x: object) -> torch.Tensor:
+    """``torch.as_tensor`` that also takes numpy views with negative strides (flipped images)."""
+    return torch.as_tensor(np.ascontiguousarray(x) if isinstance(x, np.ndarray) else x)
+
+
 def _as_depth(depth: object, K: PinholeIntrinsics, scale: float) -> torch.Tensor:
-    d = torch.as_tensor(depth)
+    d = _as_tensor(depth)
     if d.ndim != 2 or tuple(d.shape) != (K.height, K.width):
         raise ValueError(f"depth must have shape [H, W] = [{K.height}, {K.width}] (from the intrinsics), "
                          f"got {tuple(d.shape)}")
@@ -162,18 +172,19 @@ def valid_depth_mask(depth: torch.Tensor, K: PinholeIntrinsics, flt: DepthFilter
         raise ValueError(f"depth: most valid depths exceed {flt.max_plausible} m (median above it); "
                          f"is it in millimetres? pass DepthFilter(depth_scale=0.001)")
     valid = ok & (z >= flt.min_depth) & (z <= flt.max_depth)
-    if flt.flying_threshold > 0 and z.shape[0] > 1 and z.shape[1] > 1:
+    if flt.flying_threshold > 0:  # each image axis with >= 2 pixels (a 1-row image still has columns)
         zv = torch.where(valid, z, torch.zeros_like(z))
         thr = flt.flying_threshold * zv
-        jx = (zv[:, 1:] - zv[:, :-1]).abs()
-        jy = (zv[1:] - zv[:-1]).abs()
-        bx = (jx > torch.minimum(thr[:, 1:], thr[:, :-1])) & valid[:, 1:] & valid[:, :-1]
-        by = (jy > torch.minimum(thr[1:], thr[:-1])) & valid[1:] & valid[:-1]
         fly = torch.zeros_like(valid)
-        fly[:, 1:] |= bx
-        fly[:, :-1] |= bx
-        fly[1:] |= by
-        fly[:-1] |= by
+        for dim in (0, 1):
+            n = z.shape[dim]
+            if n < 2:
+                continue
+            a, b = zv.narrow(dim, 1, n - 1), zv.narrow(dim, 0, n - 1)
+            jump = ((a - b).abs() > torch.minimum(thr.narrow(dim, 1, n - 1), thr.narrow(dim, 0, n - 1))) \
+                & valid.narrow(dim, 1, n - 1) & valid.narrow(dim, 0, n - 1)
+            fly.narrow(dim, 1, n - 1).logical_or_(jump)
+            fly.narrow(dim, 0, n - 1).logical_or_(jump)
         valid = valid & ~fly
     return z, valid
 
@@ -202,15 +213,19 @@ def _frame_mask(frame: DepthFrame, flt: DepthFilter, stride: int) -> tuple[torch
         z, valid = valid_depth_mask(z[::stride, ::stride], sub, dataclasses.replace(
             flt, flying_threshold=flt.flying_threshold * stride, depth_scale=1.0))
     if frame.exclude is not None:
-        ex = torch.as_tensor(frame.exclude, dtype=torch.bool, device=valid.device)
+        ex = _as_tensor(frame.exclude).to(valid.device, torch.bool)
         if tuple(ex.shape) != (K.height, K.width):
             raise ValueError(f"exclude must have shape [{K.height}, {K.width}], got {tuple(ex.shape)}")
         valid = valid & ~ex[::stride, ::stride]
     if frame.labels is not None and frame.exclude_labels:
-        lab = torch.as_tensor(frame.labels, device=valid.device)
+        lab = _as_tensor(frame.labels).to(valid.device)
         if tuple(lab.shape) != (K.height, K.width):
             raise ValueError(f"labels must have shape [{K.height}, {K.width}], got {tuple(lab.shape)}")
-        bad = torch.isin(lab[::stride, ::stride], torch.as_tensor(frame.exclude_labels, device=lab.device))
+        if lab.is_complex() or lab.is_floating_point() and not bool(torch.isfinite(lab).all()):
+            raise ValueError(f"labels must be an integer (or finite float) image, got {lab.dtype}")
+        lab = lab if lab.is_floating_point() else lab.to(torch.int64)  # uint16/uint32/bool: isin can't promote
+        bad = torch.isin(lab[::stride, ::stride], torch.as_tensor(frame.exclude_labels, dtype=lab.dtype,
+                                                                  device=lab.device))
         valid = valid & ~bad
     return z, valid
 
@@ -315,17 +330,19 @@ def frames_to_points(
             s = auto_stride(f.intrinsics, voxel_size, zmax)
         else:
             s = int(stride)
-        if s < 1:
-            raise ValueError(f"stride must be >= 1 or 'auto', got {stride!r}")
+        if s < 1 or s > max(f.intrinsics.width, f.intrinsics.height):
+            raise ValueError(f"stride must be 'auto' or an integer in [1, image size "
+                             f"{max(f.intrinsics.width, f.intrinsics.height)}], got {stride!r}")
         z, valid = _frame_mask(f, flt, s)
         if device is not None:
             z, valid = z.to(device), valid.to(device)
-        pts.append(dense_points(f, z, valid, s))
+        P = dense_points(f, z, valid, s)
+        q_f = f.q if f.q is not None else q
+        if robot is not None and q_f is not None:  # each frame at the joints it was captured with
+            P = self_filter(P, robot, q_f, T_world_base, self_margin, drop=False)
+        pts.append(P)
         masks.append((z, valid, s))
-    P = torch.cat(pts) if pts else torch.zeros(0, 3, device=device)
-    if robot is not None and q is not None:
-        P = self_filter(P, robot, q, T_world_base, self_margin, drop=False)
-    return P, masks
+    return (torch.cat(pts) if pts else torch.zeros(0, 3, device=device)), masks
 
 
 def carve_sign(band: torch.Tensor, origin: torch.Tensor, voxel_size: float, frames: Sequence[DepthFrame],

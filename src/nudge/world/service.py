@@ -9,13 +9,16 @@ Processes and sockets (single-part messages, see :mod:`nudge.world.wire`):
 - ``DepthSender.send`` never blocks (a full queue drops the frame).
 - ``EsdfServer`` keeps the newest frame per camera (frames older than ``max_age`` s
   behind the newest are dropped, so removed obstacles disappear with the next frame),
-  rebuilds the ESDF from them (several cameras -> one map) and publishes an immutable
-  snapshot stamped with the newest capture time. Malformed frames are counted and skipped.
+  rebuilds the ESDF from them (several cameras -> one map, each frame self-filtered at
+  the joints it was captured with) and publishes an immutable snapshot stamped with the
+  newest capture time. Malformed, out-of-order and future-stamped frames are counted
+  and skipped without touching the fused set.
 - ``EsdfClient.snapshot()`` returns within ``timeout_s`` (keep it below one control
   period) a :class:`Snapshot`: the newest valid ESDF and its age, or -- when nothing
-  arrived, the server is down or stalled (age > ``max_age_s``), or the data were
-  malformed -- a :class:`NoGuidance` world (``is_empty`` True, so the guide returns
-  the identity and reports "empty world") with the reason. Clocks: stamps are
+  arrived, the server is down or stalled (age > ``max_age_s``), the stamp lies in the
+  future (clock skew), or the data were malformed -- a :class:`NoGuidance` world
+  (``is_empty`` True, so the guide returns the identity and reports "empty world") with
+  the reason. A receiver thread owns the socket, so any thread may call it. Clocks: stamps are
   ``time.time()`` seconds; sender and client must share a clock (same host or NTP/PTP).
 - ``LiveWorld`` is an SDF whose ``refresh()`` pins one snapshot: every query until the
   next refresh sees that one consistent snapshot, while updates keep arriving.
@@ -24,6 +27,7 @@ Processes and sockets (single-part messages, see :mod:`nudge.world.wire`):
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import threading
 import time
@@ -102,10 +106,12 @@ class DepthSender:
         self._sock = zmq.Context.instance().socket(zmq.PUSH)
         self._sock.setsockopt(zmq.SNDHWM, hwm)
         self._sock.setsockopt(zmq.LINGER, 0)
+        self._sock.setsockopt(zmq.IMMEDIATE, 1)  # queue only to a connected server: no stale backlog
         self._sock.connect(address)
 
     def send(self, frame: DepthFrame, q: Sequence[float] | None = None) -> bool:
-        """True if queued, False if dropped (queue full / no server)."""
+        """True if queued, False if dropped (queue full / no server connected). ``q``
+        (joints at capture, for the self-filter) defaults to ``frame.q``."""
         zmq = _zmq()
         try:
             self._sock.send(frame_message(frame, q), zmq.NOBLOCK)
@@ -125,18 +131,28 @@ class EsdfServer:
         snapshots: address to bind the PUB socket for snapshots (e.g. ``tcp://*:5556``).
         origin, shape / extent, voxel_size, band: the grid (see :class:`VoxelESDF`).
         max_age: seconds; frames this much older than the newest frame are dropped.
+        max_future: seconds; frames stamped further ahead of this host's clock are
+            rejected (a skewed camera clock would otherwise evict every other camera).
         depth_filter: :class:`DepthFilter` for every frame.
-        robot: optional robot for the self-filter (frames then carry joints ``q``).
+        robot: optional robot for the self-filter: each frame is filtered at the
+            joints ``q`` it carries (frames without ``q`` are not self-filtered).
     """
 
     def __init__(self, frames: str, snapshots: str, origin: Sequence[float], shape: Sequence[int] | None = None,
                  voxel_size: float = 0.02, *, extent: Sequence[float] | None = None, band: float = 0.10,
-                 max_age: float = 1.0, depth_filter: DepthFilter | None = None, robot=None) -> None:
+                 max_age: float = 1.0, max_future: float = 1.0, depth_filter: DepthFilter | None = None,
+                 robot=None) -> None:
         zmq = _zmq()
         from nudge.world.voxel import grid_shape
 
         self.shape = grid_shape(shape, extent, voxel_size)
-        self.origin, self.voxel_size, self.band, self.max_age = tuple(origin), voxel_size, band, max_age
+        for name, v in (("band", band), ("max_age", max_age)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0 (seconds or metres), got {v!r}")
+        if not (isinstance(max_future, (int, float)) and math.isfinite(max_future) and max_future >= 0):
+            raise ValueError(f"max_future must be a finite number >= 0 (seconds), got {max_future!r}")
+        self.origin, self.voxel_size, self.band = tuple(origin), voxel_size, float(band)
+        self.max_age, self.max_future = float(max_age), float(max_future)
         self.depth_filter, self.robot = depth_filter or DepthFilter(), robot
         ctx = zmq.Context.instance()
         self._pull = ctx.socket(zmq.PULL)
@@ -148,7 +164,7 @@ class EsdfServer:
         self._pub.bind(snapshots)
         self.frames_address = self._pull.getsockopt(zmq.LAST_ENDPOINT).decode()
         self.snapshots_address = self._pub.getsockopt(zmq.LAST_ENDPOINT).decode()
-        self._latest: dict[str, tuple[DepthFrame, list[float] | None]] = {}
+        self._latest: dict[str, DepthFrame] = {}
         self.seq, self.errors, self.last_error = 0, 0, ""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -156,21 +172,39 @@ class EsdfServer:
     def handle(self, buf: bytes) -> VoxelESDF | None:
         """Ingest one frame message, rebuild and publish; returns the snapshot (None if bad)."""
         try:
-            frame, q = parse_frame(buf)
-            latest = {**self._latest, frame.camera_id: (frame, q)}
-            newest = max(f.stamp for f, _ in latest.values())
-            latest = {k: v for k, v in latest.items() if newest - v[0].stamp <= self.max_age}
-            esdf = VoxelESDF.from_depth([f for f, _ in latest.values()], self.origin, self.shape,
-                                        self.voxel_size, band=self.band, depth_filter=self.depth_filter,
-                                        robot=self.robot if q is not None else None, q=q)
-            self._latest = latest  # only a frame that built a map joins the fused set
-        except Exception as exc:  # noqa: BLE001 - malformed or out-of-range data: skip, never crash
-            self.errors += 1
-            self.last_error = str(exc)
-            print(f"serve-esdf: dropped a frame: {exc}", file=sys.stderr)
-            return None
+            frame = parse_frame(buf)[0]
+        except Exception as exc:  # noqa: BLE001 - malformed data: skip, never crash
+            return self._reject(exc)
+        return self.ingest(frame)
+
+    def ingest(self, frame: DepthFrame) -> VoxelESDF | None:
+        """Fuse a parsed frame with the newest frame of every other camera, rebuild and
+        publish. A frame that fails (stamped in the future, older than its camera's
+        last frame, or rejected by the builder) is counted and leaves the fused set as it was."""
+        try:
+            now, prev = time.time(), self._latest.get(frame.camera_id)
+            if frame.stamp > now + self.max_future:
+                raise ValueError(f"frame from {frame.camera_id!r} is stamped {frame.stamp - now:.3f} s in the "
+                                 f"future (> max_future={self.max_future} s): camera and server clocks differ")
+            if prev is not None and frame.stamp < prev.stamp:
+                raise ValueError(f"frame from {frame.camera_id!r} is older than the one already fused "
+                                 f"({frame.stamp} < {prev.stamp}): out of order")
+            latest = {**self._latest, frame.camera_id: frame}
+            newest = max(f.stamp for f in latest.values())
+            latest = {k: f for k, f in latest.items() if newest - f.stamp <= self.max_age}
+            esdf = VoxelESDF.from_depth(list(latest.values()), self.origin, self.shape, self.voxel_size,
+                                        band=self.band, depth_filter=self.depth_filter, robot=self.robot)
+        except Exception as exc:  # noqa: BLE001 - out-of-range data: skip, never crash
+            return self._reject(exc)
+        self._latest = latest  # only a frame that built a map joins the fused set
         self.publish(esdf)
         return esdf
+
+    def _reject(self, exc: Exception) -> None:
+        self.errors += 1
+        self.last_error = str(exc)
+        print(f"serve-esdf: dropped a frame: {exc}", file=sys.stderr)
+        return None
 
     def publish(self, esdf: VoxelESDF) -> None:
         """Publish a snapshot (never blocks; a slow subscriber just misses old ones)."""
@@ -178,11 +212,12 @@ class EsdfServer:
         self.seq += 1
         try:
             self._pub.send(snapshot_message(esdf, self.seq), zmq.NOBLOCK)
-        except zmq.Again:
+        except zmq.ZMQError:  # queue full (Again) or socket closed by stop(): the snapshot is skipped
             pass
 
     def serve(self, max_frames: int | None = None) -> None:
-        """Loop until :meth:`stop` (or ``max_frames`` frames), handling the newest frame."""
+        """Loop until :meth:`stop` (or ``max_frames`` frames). When frames queue up, only
+        the newest of each camera is fused (older ones from the same camera are skipped)."""
         zmq = _zmq()
         poller = zmq.Poller()
         poller.register(self._pull, zmq.POLLIN)
@@ -190,13 +225,23 @@ class EsdfServer:
         while not self._stop.is_set() and (max_frames is None or n < max_frames):
             if not poller.poll(50):
                 continue
-            buf = self._pull.recv()
-            while True:  # skip to the newest queued frame
+            queued = [self._pull.recv()]
+            while True:
                 try:
-                    buf = self._pull.recv(zmq.NOBLOCK)
+                    queued.append(self._pull.recv(zmq.NOBLOCK))
                 except zmq.Again:
                     break
-            self.handle(buf)
+            newest: dict[str, DepthFrame] = {}  # per camera, in arrival order of their newest frame
+            for buf in queued:
+                try:
+                    f = parse_frame(buf)[0]
+                except Exception as exc:  # noqa: BLE001
+                    self._reject(exc)
+                    continue
+                newest.pop(f.camera_id, None)
+                newest[f.camera_id] = f
+            for f in newest.values():
+                self.ingest(f)
             n += 1
 
     def start(self) -> EsdfServer:
@@ -217,19 +262,29 @@ class EsdfServer:
 class EsdfClient:
     """Policy side: the newest snapshot, never blocking longer than ``timeout_s``.
 
+    A background thread owns the SUB socket: it receives, validates and parses each
+    snapshot and prepares its query tables (for ``dtype`` on ``device``), so
+    :meth:`snapshot` only reads a reference -- from any number of threads -- and the
+    first query on a new map costs no more than any other.
+
     Args:
         address: the server's snapshot address (e.g. ``tcp://127.0.0.1:5556``).
-        timeout_s: the most :meth:`snapshot` waits when it has no fresh map (keep it
-            below one control period; 0 never waits).
+        timeout_s: the most :meth:`snapshot` waits for a map when it has no fresh one
+            (keep it below one control period; 0 never waits).
         max_age_s: a snapshot whose capture stamp is older than this is stale -> fallback.
-        device: where snapshots' values live (the policy's device).
+        max_future_s: a snapshot stamped further in the future is rejected (clock skew).
+        device, dtype: where snapshots' values live and the dtype the policy queries in.
     """
 
-    def __init__(self, address: str, timeout_s: float = 0.005, max_age_s: float = 0.5, device=None) -> None:
+    def __init__(self, address: str, timeout_s: float = 0.005, max_age_s: float = 0.5, device=None,
+                 max_future_s: float = 0.1, dtype: torch.dtype = torch.float32) -> None:
         zmq = _zmq()
-        if not (timeout_s >= 0 and max_age_s > 0):
-            raise ValueError(f"timeout_s >= 0 and max_age_s > 0 required, got {timeout_s}, {max_age_s}")
-        self.timeout_s, self.max_age_s, self.device = timeout_s, max_age_s, device
+        ok = all(isinstance(v, (int, float)) and math.isfinite(v) for v in (timeout_s, max_age_s, max_future_s))
+        if not (ok and 0 <= timeout_s <= 10 and max_age_s > 0 and max_future_s >= 0):
+            raise ValueError(f"need finite 0 <= timeout_s <= 10, max_age_s > 0, max_future_s >= 0 (seconds), "
+                             f"got {timeout_s}, {max_age_s}, {max_future_s}")
+        self.timeout_s, self.max_age_s, self.max_future_s = timeout_s, max_age_s, max_future_s
+        self.device, self.dtype = torch.device(device or "cpu"), dtype
         self._sock = zmq.Context.instance().socket(zmq.SUB)
         self._sock.setsockopt(zmq.CONFLATE, 1)  # keep only the newest message
         self._sock.setsockopt(zmq.LINGER, 0)
@@ -237,44 +292,69 @@ class EsdfClient:
         self._sock.connect(address)
         self._current: tuple[VoxelESDF, int] | None = None
         self.errors, self.last_error = 0, ""
+        self._arrived = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._receive_loop, name="EsdfClient", daemon=True)
+        self._thread.start()  # the socket belongs to this thread from here on
 
-    def _receive(self, wait_s: float) -> None:
+    def _receive_loop(self) -> None:
         zmq = _zmq()
-        if not self._sock.poll(int(wait_s * 1000)):
-            return
         try:
-            buf = self._sock.recv(zmq.NOBLOCK)
-        except zmq.Again:
-            return
-        try:
-            self._current = parse_snapshot(buf, self.device)
-            self.last_error = ""
-        except Exception as exc:  # noqa: BLE001 - any bad message means "no new map"
-            self.errors += 1
-            self.last_error = f"malformed snapshot: {exc}"
+            while not self._stop.is_set():
+                if not self._sock.poll(20):
+                    continue
+                try:
+                    buf = self._sock.recv(zmq.NOBLOCK)
+                except zmq.Again:
+                    continue
+                try:
+                    esdf, seq = parse_snapshot(buf, self.device)
+                    esdf._consts(self.dtype, self.device)  # pad the grid here, not in the control loop
+                    current, error = (esdf, seq), ""
+                except Exception as exc:  # noqa: BLE001 - any bad message means "no new map"
+                    current, error = self._current, f"malformed snapshot: {exc}"
+                with self._arrived:
+                    if error:
+                        self.errors += 1
+                    self._current, self.last_error = current, error
+                    self._arrived.notify_all()
+        finally:
+            self._sock.close(0)
 
-    def _age(self) -> float:
-        return time.time() - self._current[0].stamp if self._current else float("inf")
+    def _age(self, current) -> float:
+        return time.time() - current[0].stamp if current else float("inf")
+
+    def _fresh(self, current) -> bool:
+        return current is not None and -self.max_future_s <= self._age(current) <= self.max_age_s
 
     def snapshot(self) -> Snapshot:
         """The newest valid snapshot, or :class:`NoGuidance` with the reason (module doc)."""
-        self._receive(0.0)
-        if self._current is None or self._age() > self.max_age_s:
-            self._receive(self.timeout_s)
-        if self._current is None:
-            reason = self.last_error or "no ESDF snapshot received (server down or not started?)"
+        current = self._current
+        if not self._fresh(current) and self.timeout_s > 0 and not self._stop.is_set():
+            with self._arrived:  # wait for a new arrival, at most timeout_s
+                self._arrived.wait_for(lambda: self._current is not current, self.timeout_s)
+            current = self._current
+        last_error = self.last_error
+        if current is None:
+            reason = last_error or "no ESDF snapshot received (server down or not started?)"
             return Snapshot(NoGuidance(reason), float("inf"), -1, reason)
-        esdf, seq = self._current
-        age = self._age()
+        esdf, seq = current
+        age = self._age(current)
         if age > self.max_age_s:
             reason = f"stale ESDF: newest snapshot is {age:.3f} s old (> max_age_s={self.max_age_s})"
-            if self.last_error:
-                reason += f"; {self.last_error}"
-            return Snapshot(NoGuidance(reason), age, seq, reason)
-        return Snapshot(esdf, age, seq, "")
+        elif age < -self.max_future_s:
+            reason = (f"ESDF snapshot stamped {-age:.3f} s in the future (> max_future_s={self.max_future_s}): "
+                      f"server and client clocks differ")
+        else:
+            return Snapshot(esdf, age, seq, "")
+        if last_error:
+            reason += f"; {last_error}"
+        return Snapshot(NoGuidance(reason), age, seq, reason)
 
     def close(self) -> None:
-        self._sock.close(0)
+        """Stop the receiver thread (it closes the socket)."""
+        self._stop.set()
+        self._thread.join(2.0)
 
 
 class LiveWorld:

@@ -49,16 +49,23 @@ from nudge._checks import check_tensor
 from nudge.world.distance_transform import edt_band, splat_band
 from nudge.world.primitives import check_points
 
-__all__ = ["DEFAULT_MAX_VOXELS", "VoxelESDF", "grid_shape"]
+__all__ = ["DEFAULT_MAX_VOXELS", "MIN_VOXEL_SIZE", "VoxelESDF", "grid_shape"]
 
 DEFAULT_MAX_VOXELS = 64 * 1024 * 1024
 """Memory budget: at most this many voxels per grid (256 MiB of float32)."""
+
+
+MIN_VOXEL_SIZE = 1e-5
+"""Smallest voxel edge accepted (metres): 10 µm, far below any depth sensor's resolution,
+and large enough that ``1 / voxel_size`` and the voxel indices stay exact in float32."""
 
 
 def _check_voxel_size(voxel_size: float) -> float:
     v = float(voxel_size)
     if not (math.isfinite(v) and v > 0):
         raise ValueError(f"voxel_size must be a finite number > 0 (metres), got {voxel_size!r}")
+    if v < MIN_VOXEL_SIZE:
+        raise ValueError(f"voxel_size {v!r} m is below {MIN_VOXEL_SIZE} m (10 µm); voxel sizes are in metres")
     return v
 
 
@@ -246,13 +253,16 @@ class VoxelESDF:
             # Padded index: u = (p - origin) / voxel - 0.5 + 2 = A p + off.
             A = torch.eye(3, dtype=dtype, device=device) * inv
             off = (torch.tensor(self.origin, dtype=dtype, device=device) * -inv + 1.5).view(3, 1)
-            hi = (torch.tensor([nx + 3, ny + 3, nz + 3], dtype=dtype, device=device) - 1e-3).view(3, 1)
+            # Largest index below the last padded centre, in the query dtype: floor() <= n + 2.
+            top = torch.tensor([nx + 3, ny + 3, nz + 3], dtype=dtype, device=device)
+            hi = torch.nextafter(top, torch.zeros_like(top)).view(3, 1)
             idx_dt = torch.float64 if flat.numel() >= 2**24 else dtype  # exact integer arithmetic
             # Corner row 4 cx + 2 cy + cz: the strides, plus the corner's flat offset.
             strides = torch.tensor([py * pz, pz, 1], dtype=idx_dt, device=device).expand(8, 3).contiguous()
             corners = torch.tensor([a * py * pz + b * pz + c for a in (0, 1) for b in (0, 1) for c in (0, 1)],
                                    device=device, dtype=idx_dt).view(8, 1)
-            c = (flat, torch.tensor(inv, dtype=dtype, device=device), A, off, hi, strides, corners)
+            idx_int = torch.int32 if flat.numel() < 2**31 else torch.int64
+            c = (flat, torch.tensor(inv, dtype=dtype, device=device), A, off, hi, strides, corners, idx_int)
             self._cache[key] = c
         self._last = (dtype, device, c)
         return c
@@ -280,11 +290,14 @@ class VoxelESDF:
             if bool(bad.any()):
                 raise ValueError(f"{int(bad.sum())} point(s) lie outside the ESDF grid box "
                                  f"(origin {self.origin}, shape {self.shape}, voxel {self.voxel_size} m)")
-        dist, grad = self._interpolate(P, *consts)
+        if P.requires_grad and torch.is_grad_enabled():
+            dist, grad = _Query.apply(P, consts)
+        else:
+            dist, grad = self._interpolate(P, *consts)
         return dist.reshape(shape[:-1]), grad.reshape(shape)
 
     @staticmethod
-    def _interpolate(P, flat, inv, A, off, hi, strides, corners):
+    def _interpolate(P, flat, inv, A, off, hi, strides, corners, idx_int):
         """Trilinear value and gradient of ``P [N, 3]`` -> ``(dist [N], grad [N, 3])``.
 
         Pure tensor code, component-major (``[k, N]`` rows, contiguous along ``N``) so
@@ -295,7 +308,7 @@ class VoxelESDF:
         torch.minimum(uc, hi, out=uc)
         i0 = uc.floor()
         fx, fy, fz = uc.sub_(i0).unbind(0)
-        idx = torch.addmm(corners, strides, i0.to(strides.dtype)).to(torch.int32)  # [8, N] flat index
+        idx = torch.addmm(corners, strides, i0.to(strides.dtype)).to(idx_int)  # [8, N] flat index
         N = idx.shape[1]
         C = flat.index_select(0, idx.view(-1)).view(2, 2, 2, N)  # [cx, cy, cz, N]
         c0, c1 = C.unbind(2)
@@ -340,3 +353,21 @@ class VoxelESDF:
     def __repr__(self) -> str:
         return (f"VoxelESDF(shape={self.shape}, origin={self.origin}, voxel_size={self.voxel_size}, "
                 f"band={self.band}, stamp={self.stamp}, empty={self.is_empty})")
+
+
+class _Query(torch.autograd.Function):
+    """``distance`` for points that require grad: ``d dist / d p`` is the analytic
+    gradient; the returned ``grad`` is not differentiated further (the trilinear
+    field's second derivatives are not provided)."""
+
+    @staticmethod
+    def forward(ctx, P, consts):
+        dist, grad = VoxelESDF._interpolate(P.detach(), *consts)
+        ctx.save_for_backward(grad)
+        ctx.mark_non_differentiable(grad)
+        return dist, grad
+
+    @staticmethod
+    def backward(ctx, g_dist, _g_grad):
+        (grad,) = ctx.saved_tensors
+        return g_dist.unsqueeze(-1) * grad, None

@@ -15,6 +15,7 @@ C-order array bytes``. The header holds ``kind`` ("depth" or "esdf"), ``dtype``,
 from __future__ import annotations
 
 import json
+import math
 import struct
 import time
 from collections.abc import Sequence
@@ -67,30 +68,57 @@ def decode(buf: bytes) -> tuple[dict, np.ndarray]:
         raise ProtocolError(f"bad header length {n}")
     try:
         h = json.loads(buf[start:start + n])
-        dt = np.dtype(_DTYPES[h["dtype"]])
-        shape = tuple(int(s) for s in h["shape"])
-    except (ValueError, KeyError, TypeError) as exc:
-        raise ProtocolError(f"bad header: {exc}") from exc
-    if not isinstance(h, dict) or any(s < 0 for s in shape):
-        raise ProtocolError("bad header")
+    except (ValueError, RecursionError) as exc:
+        raise ProtocolError(f"bad header: not JSON ({type(exc).__name__})") from exc
+    if not isinstance(h, dict) or h.get("dtype") not in _DTYPES:
+        raise ProtocolError(f"bad header: dtype must be one of {sorted(_DTYPES)}")
+    dt = np.dtype(_DTYPES[h["dtype"]])
+    shape = h.get("shape")
+    if not isinstance(shape, list) or not all(_is_int(x) and x >= 0 for x in shape):
+        raise ProtocolError(f"bad header: shape must be a list of non-negative integers, got {shape!r}")
+    shape = tuple(shape)
     payload = buf[start + n:]
-    if len(payload) != dt.itemsize * int(np.prod(shape)):
+    if len(payload) != dt.itemsize * math.prod(shape):  # Python ints: no overflow
         raise ProtocolError(f"payload has {len(payload)} bytes, header says {shape} x {dt}")
     return h, np.frombuffer(payload, dtype=dt).reshape(shape).copy()
 
 
-def _floats(h: dict, key: str, n: int) -> list[float]:
+def _is_int(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _finite(x: object) -> float | None:
+    """``float(x)`` for a finite JSON number (not a bool), else None."""
+    if not isinstance(x, (int, float)) or isinstance(x, bool):
+        return None
+    try:
+        f = float(x)
+    except OverflowError:  # an integer beyond float range
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _floats(h: dict, key: str, n: int | None) -> list[float]:
+    """A list of ``n`` finite numbers (any length if ``n`` is None)."""
     v = h.get(key)
-    if not isinstance(v, list) or len(v) != n or not all(isinstance(x, (int, float)) for x in v):
-        raise ProtocolError(f"header field {key!r} must be a list of {n} numbers")
-    return [float(x) for x in v]
+    out = [_finite(x) for x in v] if isinstance(v, list) else None
+    if out is None or (n is not None and len(out) != n) or any(x is None for x in out):
+        raise ProtocolError(f"header field {key!r} must be a list of {n or 'some'} finite numbers")
+    return out  # type: ignore[return-value]
 
 
 def _number(h: dict, key: str) -> float:
-    v = h.get(key)
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
+    v = _finite(h.get(key))
+    if v is None:
         raise ProtocolError(f"header field {key!r} must be a finite number")
-    return float(v)
+    return v
+
+
+def _integer(h: dict, key: str) -> int:
+    v = h.get(key)
+    if not _is_int(v):
+        raise ProtocolError(f"header field {key!r} must be an integer, got {v!r}")
+    return v  # type: ignore[return-value]
 
 
 def frame_message(frame: DepthFrame, q: Sequence[float] | None = None) -> bytes:
@@ -98,8 +126,11 @@ def frame_message(frame: DepthFrame, q: Sequence[float] | None = None) -> bytes:
     K = frame.intrinsics
     d = frame.depth.detach().cpu().numpy() if isinstance(frame.depth, torch.Tensor) else np.asarray(frame.depth)
     T = torch.as_tensor(frame.T_world_camera, dtype=torch.float64).reshape(-1).tolist()
-    h = dict(fx=K.fx, fy=K.fy, cx=K.cx, cy=K.cy, width=K.width, height=K.height, T_world_camera=T,
-             stamp=frame.stamp if frame.stamp is not None else time.time(), camera_id=frame.camera_id)
+    h = dict(fx=float(K.fx), fy=float(K.fy), cx=float(K.cx), cy=float(K.cy), width=int(K.width),
+             height=int(K.height), T_world_camera=T, camera_id=str(frame.camera_id),
+             stamp=float(frame.stamp) if frame.stamp is not None else time.time())
+    if q is None and frame.q is not None:
+        q = torch.as_tensor(frame.q).reshape(-1).tolist()
     if q is not None:
         h["q"] = [float(x) for x in q]
     return encode("depth", h, d)
@@ -111,11 +142,13 @@ def parse_frame(buf: bytes) -> tuple[DepthFrame, list[float] | None]:
     if h.get("kind") != "depth" or d.ndim != 2:
         raise ProtocolError("expected a 2-D 'depth' message")
     K = PinholeIntrinsics(_number(h, "fx"), _number(h, "fy"), _number(h, "cx"), _number(h, "cy"),
-                          int(_number(h, "width")), int(_number(h, "height")))
+                          _integer(h, "width"), _integer(h, "height"))
     T = torch.tensor(_floats(h, "T_world_camera", 16), dtype=torch.float64).reshape(4, 4)
-    q = _floats(h, "q", len(h["q"])) if "q" in h else None
-    return DepthFrame(torch.from_numpy(d), K, T, stamp=_number(h, "stamp"),
-                      camera_id=str(h.get("camera_id", "cam0"))), q
+    q = _floats(h, "q", None) if "q" in h else None
+    cam = h.get("camera_id", "cam0")
+    if not isinstance(cam, str) or not cam:
+        raise ProtocolError(f"header field 'camera_id' must be a non-empty string, got {cam!r}")
+    return DepthFrame(torch.from_numpy(d), K, T, stamp=_number(h, "stamp"), camera_id=cam, q=q), q
 
 
 def snapshot_message(esdf: VoxelESDF, seq: int) -> bytes:
@@ -134,6 +167,6 @@ def parse_snapshot(buf: bytes, device=None) -> tuple[VoxelESDF, int]:
         raise ProtocolError("snapshot values contain NaN/Inf")
     esdf = VoxelESDF(torch.from_numpy(v).to(device or "cpu"), _floats(h, "origin", 3), _number(h, "voxel_size"),
                      band=_number(h, "band"), stamp=_number(h, "stamp"))
-    return esdf, int(_number(h, "seq"))
+    return esdf, _integer(h, "seq")
 
 
