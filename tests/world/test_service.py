@@ -345,6 +345,108 @@ def test_future_and_out_of_order_frames_are_rejected_without_evicting_others(ser
     assert sorted(server._latest) == ["A", "C"] and server.errors == 2
 
 
+def test_a_bad_frame_in_a_backlog_never_hides_a_good_one(server):
+    now = time.time()
+    good = DepthFrame(depth_frame().depth, INTR, torch.from_numpy(T0), stamp=now - 1.0, camera_id="A")
+    future = DepthFrame(good.depth, INTR, good.T_world_camera, stamp=now + 100.0, camera_id="A")
+    mm = DepthFrame(good.depth * 1000, INTR, good.T_world_camera, stamp=now - 0.5, camera_id="A")  # fails the build
+    older = DepthFrame(good.depth, INTR, good.T_world_camera, stamp=now - 2.0, camera_id="A")
+    server.fuse_backlog([frame_message(f) for f in (good, future, mm, older)])
+    assert server.seq == 1 and server.errors == 2  # the future frame and the millimetre frame
+    assert server._latest["A"].stamp == good.stamp  # newest passing stamp, not last to arrive
+    assert server.handle(frame_message(older)) is None and "out of order" in server.last_error
+
+
+def test_frames_carry_their_joints_and_a_wrong_length_is_rejected():
+    robot = nudge.load_robot("panda")
+    srv = EsdfServer(LOOPBACK, LOOPBACK, max_age=5.0, robot=robot, **GRID)
+    try:
+        f = depth_frame()
+        ok = frame_message(f, q=[0.0] * robot.n_q)
+        bad = frame_message(DepthFrame(f.depth, INTR, f.T_world_camera, stamp=f.stamp + 0.01), q=[0.0] * 3)
+        srv.fuse_backlog([ok, bad])
+        assert srv.seq == 1 and srv.errors == 1 and srv._latest["cam0"].q == [0.0] * robot.n_q
+    finally:
+        srv.stop()
+
+
+def test_dropped_client_is_collected_and_its_thread_stops():
+    import gc
+    import weakref
+
+    client = EsdfClient("tcp://127.0.0.1:1", timeout_s=0.0)
+    ref, thread = weakref.ref(client), client._thread
+    del client
+    gc.collect()
+    thread.join(2.0)
+    assert ref() is None and not thread.is_alive()
+
+
+def test_closed_client_wakes_waiters_and_says_closed():
+    client = EsdfClient("tcp://127.0.0.1:1", timeout_s=2.0)
+    out = []
+    th = threading.Thread(target=lambda: out.append((client.snapshot(), time.perf_counter())))
+    th.start()
+    time.sleep(0.1)
+    t_close = time.perf_counter()
+    client.close()
+    th.join(3.0)
+    assert out and out[0][1] - t_close < 0.5 and not out[0][0].ok
+    assert "closed" in client.snapshot().reason
+    client.close()  # twice is fine
+
+
+def _child_snapshot(client, conn):  # runs in a forked child
+    t0 = time.perf_counter()
+    s = client.snapshot()
+    conn.send((s.ok, s.reason, time.perf_counter() - t0))
+
+
+def test_forked_child_gets_no_guidance_even_if_a_lock_was_held_at_fork():
+    client = EsdfClient("tcp://127.0.0.1:1", timeout_s=0.05)
+    ctx = multiprocessing.get_context("fork")
+    parent, child = ctx.Pipe()
+    with client._rx.arrived:  # a lock held at fork time is never released in the child
+        proc = ctx.Process(target=_child_snapshot, args=(client, child), daemon=True)
+        proc.start()
+    try:
+        assert parent.poll(5.0)
+        ok, reason, dt = parent.recv()
+        assert not ok and "forked" in reason and dt < 0.05
+    finally:
+        proc.join(2)
+        if proc.is_alive():
+            proc.kill()
+        client.close()
+
+
+def test_client_dtype_must_be_floating():
+    with pytest.raises(ValueError, match="dtype"):
+        EsdfClient("tcp://127.0.0.1:1", dtype=torch.int32)
+
+
+def test_wire_turns_every_bad_field_into_a_protocol_error():
+    depth = np.zeros((INTR.height, INTR.width), np.float32)
+    for h in (dict(kind="depth", dtype=[], shape=[2]), dict(kind="depth", dtype={}, shape=[2]),
+              dict(kind="depth", dtype="float32", shape=[1] * 70), dict(kind="depth", dtype="float32", shape=[0, 2**70])):
+        with pytest.raises(ProtocolError):
+            decode(_raw(h))
+    h = {k: v for k, v in decode(frame_message(depth_frame(stamp=1.0)))[0].items()
+         if k not in ("kind", "dtype", "shape")}
+    for field, value in (("width", 0), ("fx", -3.0), ("cx", 1e4)):
+        with pytest.raises(ProtocolError, match="bad intrinsics"):
+            parse_frame(encode("depth", dict(h, **{field: value}), depth))
+    with pytest.raises(ProtocolError, match="payload has shape"):
+        parse_frame(encode("depth", h, depth[:, :-1]))
+    snap = {k: v for k, v in decode(snapshot_message(_small_esdf(), 1))[0].items()
+            if k not in ("kind", "dtype", "shape")}
+    for field, value in (("voxel_size", 1e-9), ("band", 0.0)):
+        with pytest.raises(ProtocolError, match="bad snapshot geometry"):
+            parse_snapshot(encode("esdf", dict(snap, **{field: value}), np.zeros((4, 4, 4), np.float32)))
+    with pytest.raises(ProtocolError, match="bad snapshot geometry"):
+        parse_snapshot(encode("esdf", snap, np.zeros((1, 4, 4), np.float32)))
+
+
 def test_future_stamped_snapshot_means_no_guidance():
     pub, addr = _fake_pub()
     client = EsdfClient(addr, timeout_s=0.01, max_age_s=0.5)
@@ -423,7 +525,8 @@ def test_snapshot_returns_within_its_budget_and_first_query_is_fast():
 
 
 def test_server_and_client_configuration_is_checked():
-    for kw in (dict(max_age=float("nan")), dict(max_age=-1.0), dict(band=0.0), dict(max_future=float("inf"))):
+    for kw in (dict(max_age=float("nan")), dict(max_age=-1.0), dict(band=0.0), dict(max_future=float("inf")),
+               dict(max_future=-0.1)):
         with pytest.raises(ValueError):
             EsdfServer(LOOPBACK, LOOPBACK, **GRID, **kw)
     for kw in (dict(timeout_s=float("inf")), dict(timeout_s=1e9), dict(max_age_s=float("nan")),

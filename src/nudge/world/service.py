@@ -28,9 +28,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import threading
 import time
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -132,7 +134,8 @@ class EsdfServer:
         origin, shape / extent, voxel_size, band: the grid (see :class:`VoxelESDF`).
         max_age: seconds; frames this much older than the newest frame are dropped.
         max_future: seconds; frames stamped further ahead of this host's clock are
-            rejected (a skewed camera clock would otherwise evict every other camera).
+            rejected (a skewed camera clock would otherwise evict every other camera);
+            the same 0.1 s default as ``EsdfClient.max_future_s``.
         depth_filter: :class:`DepthFilter` for every frame.
         robot: optional robot for the self-filter: each frame is filtered at the
             joints ``q`` it carries (frames without ``q`` are not self-filtered).
@@ -140,7 +143,7 @@ class EsdfServer:
 
     def __init__(self, frames: str, snapshots: str, origin: Sequence[float], shape: Sequence[int] | None = None,
                  voxel_size: float = 0.02, *, extent: Sequence[float] | None = None, band: float = 0.10,
-                 max_age: float = 1.0, max_future: float = 1.0, depth_filter: DepthFilter | None = None,
+                 max_age: float = 1.0, max_future: float = 0.1, depth_filter: DepthFilter | None = None,
                  robot=None) -> None:
         zmq = _zmq()
         from nudge.world.voxel import grid_shape
@@ -177,18 +180,27 @@ class EsdfServer:
             return self._reject(exc)
         return self.ingest(frame)
 
+    def check(self, frame: DepthFrame) -> None:
+        """The cheap checks of a parsed frame (``ValueError``): not stamped in the future,
+        not older than its camera's fused frame, joints of the robot's length."""
+        now, prev = time.time(), self._latest.get(frame.camera_id)
+        if frame.stamp > now + self.max_future:
+            raise ValueError(f"frame from {frame.camera_id!r} is stamped {frame.stamp - now:.3f} s in the "
+                             f"future (> max_future={self.max_future} s): camera and server clocks differ")
+        if prev is not None and frame.stamp < prev.stamp:
+            raise ValueError(f"frame from {frame.camera_id!r} is older than the one already fused "
+                             f"({frame.stamp} < {prev.stamp}): out of order")
+        if self.robot is not None and frame.q is not None:
+            q = self.robot.check_q(torch.as_tensor(frame.q, dtype=torch.float64), "q")
+            if q.ndim != 1:
+                raise ValueError(f"q must have shape [{self.robot.n_q}], got {tuple(q.shape)}")
+
     def ingest(self, frame: DepthFrame) -> VoxelESDF | None:
         """Fuse a parsed frame with the newest frame of every other camera, rebuild and
-        publish. A frame that fails (stamped in the future, older than its camera's
-        last frame, or rejected by the builder) is counted and leaves the fused set as it was."""
+        publish. A frame that fails (:meth:`check`, or rejected by the builder) is
+        counted and leaves the fused set as it was."""
         try:
-            now, prev = time.time(), self._latest.get(frame.camera_id)
-            if frame.stamp > now + self.max_future:
-                raise ValueError(f"frame from {frame.camera_id!r} is stamped {frame.stamp - now:.3f} s in the "
-                                 f"future (> max_future={self.max_future} s): camera and server clocks differ")
-            if prev is not None and frame.stamp < prev.stamp:
-                raise ValueError(f"frame from {frame.camera_id!r} is older than the one already fused "
-                                 f"({frame.stamp} < {prev.stamp}): out of order")
+            self.check(frame)
             latest = {**self._latest, frame.camera_id: frame}
             newest = max(f.stamp for f in latest.values())
             latest = {k: f for k, f in latest.items() if newest - f.stamp <= self.max_age}
@@ -216,33 +228,46 @@ class EsdfServer:
             pass
 
     def serve(self, max_frames: int | None = None) -> None:
-        """Loop until :meth:`stop` (or ``max_frames`` frames). When frames queue up, only
-        the newest of each camera is fused (older ones from the same camera are skipped)."""
+        """Loop until :meth:`stop` (or until ``max_frames`` frames were received), see
+        :meth:`fuse_backlog` for what happens to frames that queued up meanwhile."""
         zmq = _zmq()
         poller = zmq.Poller()
         poller.register(self._pull, zmq.POLLIN)
         n = 0
-        while not self._stop.is_set() and (max_frames is None or n < max_frames):
-            if not poller.poll(50):
-                continue
-            queued = [self._pull.recv()]
-            while True:
-                try:
-                    queued.append(self._pull.recv(zmq.NOBLOCK))
-                except zmq.Again:
-                    break
-            newest: dict[str, DepthFrame] = {}  # per camera, in arrival order of their newest frame
-            for buf in queued:
-                try:
-                    f = parse_frame(buf)[0]
-                except Exception as exc:  # noqa: BLE001
-                    self._reject(exc)
+        try:
+            while not self._stop.is_set() and (max_frames is None or n < max_frames):
+                if not poller.poll(50):
                     continue
-                newest.pop(f.camera_id, None)
-                newest[f.camera_id] = f
-            for f in newest.values():
-                self.ingest(f)
-            n += 1
+                queued = [self._pull.recv()]
+                while True:
+                    try:
+                        queued.append(self._pull.recv(zmq.NOBLOCK))
+                    except zmq.Again:
+                        break
+                self.fuse_backlog(queued)
+                n += len(queued)
+        except zmq.ZMQError:
+            if not self._stop.is_set():  # sockets closed by stop(): a normal exit
+                raise
+
+    def fuse_backlog(self, queued: Sequence[bytes]) -> None:
+        """Handle frame messages that queued up: per camera only the newest *passing*
+        frame (by capture stamp) is fused; frames that fail the checks or the build are
+        counted, and then the camera's next-newest frame is tried, so one bad frame
+        never hides a good one. Superseded older frames are dropped silently."""
+        per_camera: dict[str, list[DepthFrame]] = {}
+        for buf in queued:
+            try:
+                f = parse_frame(buf)[0]
+                self.check(f)
+            except Exception as exc:  # noqa: BLE001
+                self._reject(exc)
+                continue
+            per_camera.setdefault(f.camera_id, []).append(f)
+        for frames in per_camera.values():
+            for f in sorted(frames, key=lambda f: f.stamp, reverse=True):
+                if self.ingest(f) is not None:
+                    break
 
     def start(self) -> EsdfServer:
         """Serve in a background thread (for tests and single-process setups)."""
@@ -259,13 +284,60 @@ class EsdfServer:
         self._pub.close(0)
 
 
+class _Receiver:
+    """What the client's receiver thread shares with it. The thread holds only this
+    (never the client), so a client that is dropped without ``close()`` is collected
+    and its finalizer stops the thread."""
+
+    def __init__(self, sock, device: torch.device, dtype: torch.dtype) -> None:
+        self.sock, self.device, self.dtype = sock, device, dtype
+        self.current: tuple[VoxelESDF, int] | None = None
+        self.errors, self.last_error, self.dead = 0, "", ""
+        self.arrived = threading.Condition()
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        zmq = _zmq()
+        try:
+            while not self.stop.is_set():
+                if not self.sock.poll(20):
+                    continue
+                try:
+                    buf = self.sock.recv(zmq.NOBLOCK)
+                except zmq.Again:
+                    continue
+                try:
+                    esdf, seq = parse_snapshot(buf, self.device)
+                    esdf._consts(self.dtype, self.device)  # pad the grid here, not in the control loop
+                    current, error = (esdf, seq), ""
+                except Exception as exc:  # noqa: BLE001 - any bad message means "no new map"
+                    current, error = self.current, f"malformed snapshot: {exc}"
+                with self.arrived:
+                    self.errors += bool(error)
+                    self.current, self.last_error = current, error
+                    self.arrived.notify_all()
+        except Exception as exc:  # noqa: BLE001 - e.g. the ZMQ context was terminated
+            self.dead = f"ESDF receiver thread stopped: {type(exc).__name__}: {exc}"
+        finally:
+            self.sock.close(0)
+            with self.arrived:
+                self.arrived.notify_all()
+
+    def shutdown(self) -> None:
+        self.stop.set()
+        with self.arrived:
+            self.arrived.notify_all()
+
+
 class EsdfClient:
     """Policy side: the newest snapshot, never blocking longer than ``timeout_s``.
 
     A background thread owns the SUB socket: it receives, validates and parses each
     snapshot and prepares its query tables (for ``dtype`` on ``device``), so
     :meth:`snapshot` only reads a reference -- from any number of threads -- and the
-    first query on a new map costs no more than any other.
+    first query on a new map costs no more than any other. After ``close()`` or in a
+    forked child process the client only returns "no guidance" (create a new client
+    in the child).
 
     Args:
         address: the server's snapshot address (e.g. ``tcp://127.0.0.1:5556``).
@@ -273,7 +345,8 @@ class EsdfClient:
             (keep it below one control period; 0 never waits).
         max_age_s: a snapshot whose capture stamp is older than this is stale -> fallback.
         max_future_s: a snapshot stamped further in the future is rejected (clock skew).
-        device, dtype: where snapshots' values live and the dtype the policy queries in.
+        device, dtype: where snapshots' values live and the floating dtype the policy
+            queries in.
     """
 
     def __init__(self, address: str, timeout_s: float = 0.005, max_age_s: float = 0.5, device=None,
@@ -283,43 +356,34 @@ class EsdfClient:
         if not (ok and 0 <= timeout_s <= 10 and max_age_s > 0 and max_future_s >= 0):
             raise ValueError(f"need finite 0 <= timeout_s <= 10, max_age_s > 0, max_future_s >= 0 (seconds), "
                              f"got {timeout_s}, {max_age_s}, {max_future_s}")
+        if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+            raise ValueError(f"dtype must be a floating torch dtype (the policy's query dtype), got {dtype!r}")
         self.timeout_s, self.max_age_s, self.max_future_s = timeout_s, max_age_s, max_future_s
         self.device, self.dtype = torch.device(device or "cpu"), dtype
-        self._sock = zmq.Context.instance().socket(zmq.SUB)
-        self._sock.setsockopt(zmq.CONFLATE, 1)  # keep only the newest message
-        self._sock.setsockopt(zmq.LINGER, 0)
-        self._sock.setsockopt(zmq.SUBSCRIBE, b"")
-        self._sock.connect(address)
-        self._current: tuple[VoxelESDF, int] | None = None
-        self.errors, self.last_error = 0, ""
-        self._arrived = threading.Condition()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._receive_loop, name="EsdfClient", daemon=True)
+        sock = zmq.Context.instance().socket(zmq.SUB)
+        sock.setsockopt(zmq.CONFLATE, 1)  # keep only the newest message
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.SUBSCRIBE, b"")
+        sock.connect(address)
+        self._rx = _Receiver(sock, self.device, dtype)
+        self._pid = os.getpid()
+        self._thread = threading.Thread(target=self._rx.run, name="EsdfClient", daemon=True)
         self._thread.start()  # the socket belongs to this thread from here on
+        self._finalizer = weakref.finalize(self, self._rx.shutdown)
 
-    def _receive_loop(self) -> None:
-        zmq = _zmq()
-        try:
-            while not self._stop.is_set():
-                if not self._sock.poll(20):
-                    continue
-                try:
-                    buf = self._sock.recv(zmq.NOBLOCK)
-                except zmq.Again:
-                    continue
-                try:
-                    esdf, seq = parse_snapshot(buf, self.device)
-                    esdf._consts(self.dtype, self.device)  # pad the grid here, not in the control loop
-                    current, error = (esdf, seq), ""
-                except Exception as exc:  # noqa: BLE001 - any bad message means "no new map"
-                    current, error = self._current, f"malformed snapshot: {exc}"
-                with self._arrived:
-                    if error:
-                        self.errors += 1
-                    self._current, self.last_error = current, error
-                    self._arrived.notify_all()
-        finally:
-            self._sock.close(0)
+    @property
+    def errors(self) -> int:
+        """Malformed snapshots received so far (assignable, e.g. reset to 0)."""
+        return self._rx.errors
+
+    @errors.setter
+    def errors(self, n: int) -> None:
+        self._rx.errors = n
+
+    @property
+    def last_error(self) -> str:
+        """Why the last message was rejected ('' after a valid one)."""
+        return self._rx.last_error
 
     def _age(self, current) -> float:
         return time.time() - current[0].stamp if current else float("inf")
@@ -329,15 +393,20 @@ class EsdfClient:
 
     def snapshot(self) -> Snapshot:
         """The newest valid snapshot, or :class:`NoGuidance` with the reason (module doc)."""
-        current = self._current
-        if not self._fresh(current) and self.timeout_s > 0 and not self._stop.is_set():
-            with self._arrived:  # wait for a new arrival, at most timeout_s
-                self._arrived.wait_for(lambda: self._current is not current, self.timeout_s)
-            current = self._current
-        last_error = self.last_error
+        rx = self._rx
+        if os.getpid() != self._pid:  # checked before any lock: a fork may have copied one held
+            return _no_guidance("EsdfClient used in a forked child process: create a new client there")
+        if rx.stop.is_set():
+            return _no_guidance("EsdfClient is closed")
+        current = rx.current
+        if not self._fresh(current) and self.timeout_s > 0 and not rx.dead:
+            with rx.arrived:  # wait for a new arrival, at most timeout_s
+                rx.arrived.wait_for(lambda: rx.current is not current or rx.stop.is_set() or rx.dead,
+                                    self.timeout_s)
+            current = rx.current
+        last_error = rx.dead or rx.last_error
         if current is None:
-            reason = last_error or "no ESDF snapshot received (server down or not started?)"
-            return Snapshot(NoGuidance(reason), float("inf"), -1, reason)
+            return _no_guidance(last_error or "no ESDF snapshot received (server down or not started?)")
         esdf, seq = current
         age = self._age(current)
         if age > self.max_age_s:
@@ -352,9 +421,14 @@ class EsdfClient:
         return Snapshot(NoGuidance(reason), age, seq, reason)
 
     def close(self) -> None:
-        """Stop the receiver thread (it closes the socket)."""
-        self._stop.set()
-        self._thread.join(2.0)
+        """Stop the receiver thread (it closes the socket); later snapshots say "closed"."""
+        self._finalizer()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(2.0)
+
+
+def _no_guidance(reason: str) -> Snapshot:
+    return Snapshot(NoGuidance(reason), float("inf"), -1, reason)
 
 
 class LiveWorld:
@@ -388,6 +462,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--voxel-size", type=float, default=0.02, help="voxel edge (m)")
     parser.add_argument("--band", type=float, default=0.10, help="truncation band (m)")
     parser.add_argument("--max-age", type=float, default=1.0, help="drop frames older than this behind the newest (s)")
+    parser.add_argument("--max-future", type=float, default=0.1,
+                        help="reject frames stamped further ahead of this host's clock (s)")
     parser.add_argument("--min-depth", type=float, default=0.1)
     parser.add_argument("--max-depth", type=float, default=3.0)
     parser.add_argument("--depth-scale", type=float, default=1.0, help="metres per depth unit (0.001 for mm)")
@@ -406,7 +482,7 @@ def run(args: argparse.Namespace) -> int:
 
         robot = load_robot(args.robot)
     server = EsdfServer(args.frames, args.snapshots, args.origin, extent=args.extent, voxel_size=args.voxel_size,
-                        band=args.band, max_age=args.max_age, robot=robot,
+                        band=args.band, max_age=args.max_age, max_future=args.max_future, robot=robot,
                         depth_filter=DepthFilter(args.min_depth, args.max_depth, depth_scale=args.depth_scale,
                                                  nonfinite=args.nonfinite))
     print(f"serve-esdf: frames on {server.frames_address}, snapshots on {server.snapshots_address}, "

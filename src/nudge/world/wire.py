@@ -14,6 +14,7 @@ C-order array bytes``. The header holds ``kind`` ("depth" or "esdf"), ``dtype``,
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import struct
@@ -39,6 +40,7 @@ __all__ = [
 MAGIC = b"NUDGE\x01"
 _DTYPES = {"float32": np.float32, "float64": np.float64, "uint16": np.uint16}
 MAX_HEADER = 64 * 1024
+MAX_NDIM = 4
 
 
 class ProtocolError(ValueError):
@@ -70,12 +72,13 @@ def decode(buf: bytes) -> tuple[dict, np.ndarray]:
         h = json.loads(buf[start:start + n])
     except (ValueError, RecursionError) as exc:
         raise ProtocolError(f"bad header: not JSON ({type(exc).__name__})") from exc
-    if not isinstance(h, dict) or h.get("dtype") not in _DTYPES:
+    if not isinstance(h, dict) or not isinstance(h.get("dtype"), str) or h["dtype"] not in _DTYPES:
         raise ProtocolError(f"bad header: dtype must be one of {sorted(_DTYPES)}")
     dt = np.dtype(_DTYPES[h["dtype"]])
     shape = h.get("shape")
-    if not isinstance(shape, list) or not all(_is_int(x) and x >= 0 for x in shape):
-        raise ProtocolError(f"bad header: shape must be a list of non-negative integers, got {shape!r}")
+    if not (isinstance(shape, list) and len(shape) <= MAX_NDIM and all(_is_int(x) and 0 <= x < 2**31 for x in shape)):
+        raise ProtocolError(f"bad header: shape must be a list of at most {MAX_NDIM} integers in [0, 2**31), "
+                            f"got {shape!r}"[:300])
     shape = tuple(shape)
     payload = buf[start + n:]
     if len(payload) != dt.itemsize * math.prod(shape):  # Python ints: no overflow
@@ -136,13 +139,27 @@ def frame_message(frame: DepthFrame, q: Sequence[float] | None = None) -> bytes:
     return encode("depth", h, d)
 
 
+@contextlib.contextmanager
+def _checked(what: str):
+    """Re-raise a constructor's ``ValueError`` (bad intrinsics, grid geometry) as a ProtocolError."""
+    try:
+        yield
+    except ProtocolError:
+        raise
+    except ValueError as exc:
+        raise ProtocolError(f"bad {what}: {exc}") from exc
+
+
 def parse_frame(buf: bytes) -> tuple[DepthFrame, list[float] | None]:
-    """Decode and validate a depth-frame message (ProtocolError / ValueError if bad)."""
+    """Decode and validate a depth-frame message (raises :class:`ProtocolError`)."""
     h, d = decode(buf)
     if h.get("kind") != "depth" or d.ndim != 2:
         raise ProtocolError("expected a 2-D 'depth' message")
-    K = PinholeIntrinsics(_number(h, "fx"), _number(h, "fy"), _number(h, "cx"), _number(h, "cy"),
-                          _integer(h, "width"), _integer(h, "height"))
+    with _checked("intrinsics"):
+        K = PinholeIntrinsics(_number(h, "fx"), _number(h, "fy"), _number(h, "cx"), _number(h, "cy"),
+                              _integer(h, "width"), _integer(h, "height"))
+    if d.shape != (K.height, K.width):
+        raise ProtocolError(f"depth payload has shape {d.shape}, header says {K.height}x{K.width}")
     T = torch.tensor(_floats(h, "T_world_camera", 16), dtype=torch.float64).reshape(4, 4)
     q = _floats(h, "q", None) if "q" in h else None
     cam = h.get("camera_id", "cam0")
@@ -165,8 +182,9 @@ def parse_snapshot(buf: bytes, device=None) -> tuple[VoxelESDF, int]:
         raise ProtocolError("expected a 3-D float32 'esdf' message")
     if not np.isfinite(v).all():
         raise ProtocolError("snapshot values contain NaN/Inf")
-    esdf = VoxelESDF(torch.from_numpy(v).to(device or "cpu"), _floats(h, "origin", 3), _number(h, "voxel_size"),
-                     band=_number(h, "band"), stamp=_number(h, "stamp"))
+    with _checked("snapshot geometry"):
+        esdf = VoxelESDF(torch.from_numpy(v).to(device or "cpu"), _floats(h, "origin", 3),
+                         _number(h, "voxel_size"), band=_number(h, "band"), stamp=_number(h, "stamp"))
     return esdf, _integer(h, "seq")
 
 
