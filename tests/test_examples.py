@@ -54,3 +54,17 @@ def test_pretrained_policy_example(monkeypatch, capsys):
     assert exc.value.code == 0
     rows = {line.split()[0]: line.split() for line in capsys.readouterr().out.splitlines()[2:]}
     assert int(rows["unguided"][1]) > 0 and rows["NUDGE"][1] == "0"
+
+
+def test_live_esdf_example(monkeypatch, capsys):
+    pytest.importorskip("safetensors")
+    pytest.importorskip("zmq")
+    monkeypatch.setattr(sys, "argv", ["live_esdf.py"])
+    with pytest.raises(SystemExit) as exc:
+        runpy.run_path(str(REPO / "examples" / "live_esdf.py"), run_name="__main__")
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    rows = {line.split()[0]: int(line.split("/")[0].split()[-1]) for line in out.splitlines()
+            if "chunks touch the box" in line}
+    assert rows["unguided"] > 0 and rows["NUDGE,"] == 0
+    assert "stale ESDF" in out and "equals the unguided chunk: True" in out

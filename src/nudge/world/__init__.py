@@ -15,6 +15,7 @@ from nudge.world.perception import (
 )
 from nudge.world.per_row import BoxPerRow
 from nudge.world.primitives import Box, Capsule, Cylinder, HalfSpace, Sphere
+from nudge.world.render import look_at, render_depth
 from nudge.world.service import (
     DepthSender,
     EsdfClient,
@@ -26,4 +27,4 @@ from nudge.world.voxel import VoxelESDF
 
 __all__ = ["SDF", "BoxPerRow", "Sphere", "Box", "Capsule", "Cylinder", "HalfSpace", "Union", "Transform",
     "VoxelESDF", "PinholeIntrinsics", "DepthFilter", "DepthFrame", "depth_to_points", "self_filter",
-    "EsdfServer", "EsdfClient", "DepthSender", "LiveWorld", "NoGuidance"]
+    "EsdfServer", "EsdfClient", "DepthSender", "LiveWorld", "NoGuidance", "look_at", "render_depth"]
