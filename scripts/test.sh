@@ -7,6 +7,7 @@ python benchmarks/bench_cost.py --quick --no-compile
 python benchmarks/bench_guide.py --quick --no-compile
 python benchmarks/bench_ik.py --quick
 python benchmarks/bench_esdf.py --quick
+python benchmarks/bench_service.py --quick
 nudge bench sphere --quick --out out/sphere-quick
 nudge demo --out out/demo
 "$(dirname "$0")/test_lerobot.sh"

@@ -76,6 +76,7 @@ def test_round_trip_frame_to_snapshot(server):
     s = wait_for(client, got)
     assert torch.equal(s.world.values, ref.values) and s.world.stamp == pytest.approx(f.stamp)
     assert 0 <= s.age_s < 2.0 and s.seq >= 1
+    assert 0 < s.latency_s <= s.age_s  # capture -> ready here, never more than its age now
     sender.close()
     client.close()
 

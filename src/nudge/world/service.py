@@ -80,12 +80,15 @@ class NoGuidance:
 @dataclass(frozen=True)
 class Snapshot:
     """What the client hands the control loop: ``world`` (VoxelESDF or NoGuidance),
-    ``age_s`` (now - capture stamp, inf if none), ``seq`` (-1 if none), ``reason`` ('' if ok)."""
+    ``age_s`` (now - capture stamp, inf if none), ``seq`` (-1 if none), ``reason`` ('' if
+    ok), and ``latency_s``: capture stamp to the moment the map was ready for queries in
+    this process (depth transfer, build, publish, parse), inf if none."""
 
     world: object
     age_s: float
     seq: int
     reason: str
+    latency_s: float = float("inf")
 
     @property
     def ok(self) -> bool:
@@ -291,7 +294,7 @@ class _Receiver:
 
     def __init__(self, sock, device: torch.device, dtype: torch.dtype) -> None:
         self.sock, self.device, self.dtype = sock, device, dtype
-        self.current: tuple[VoxelESDF, int] | None = None
+        self.current: tuple[VoxelESDF, int, float] | None = None  # map, seq, ready time
         self.errors, self.last_error, self.dead = 0, "", ""
         self.arrived = threading.Condition()
         self.stop = threading.Event()
@@ -309,7 +312,7 @@ class _Receiver:
                 try:
                     esdf, seq = parse_snapshot(buf, self.device)
                     esdf._consts(self.dtype, self.device)  # pad the grid here, not in the control loop
-                    current, error = (esdf, seq), ""
+                    current, error = (esdf, seq, time.time()), ""
                 except Exception as exc:  # noqa: BLE001 - any bad message means "no new map"
                     current, error = self.current, f"malformed snapshot: {exc}"
                 with self.arrived:
@@ -407,7 +410,7 @@ class EsdfClient:
         last_error = rx.dead or rx.last_error
         if current is None:
             return _no_guidance(last_error or "no ESDF snapshot received (server down or not started?)")
-        esdf, seq = current
+        esdf, seq, ready = current
         age = self._age(current)
         if age > self.max_age_s:
             reason = f"stale ESDF: newest snapshot is {age:.3f} s old (> max_age_s={self.max_age_s})"
@@ -415,10 +418,10 @@ class EsdfClient:
             reason = (f"ESDF snapshot stamped {-age:.3f} s in the future (> max_future_s={self.max_future_s}): "
                       f"server and client clocks differ")
         else:
-            return Snapshot(esdf, age, seq, "")
+            return Snapshot(esdf, age, seq, "", ready - esdf.stamp)
         if last_error:
             reason += f"; {last_error}"
-        return Snapshot(NoGuidance(reason), age, seq, reason)
+        return Snapshot(NoGuidance(reason), age, seq, reason, ready - esdf.stamp)
 
     def close(self) -> None:
         """Stop the receiver thread (it closes the socket); later snapshots say "closed"."""
