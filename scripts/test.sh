@@ -8,6 +8,7 @@ python benchmarks/bench_guide.py --quick --no-compile
 python benchmarks/bench_ik.py --quick
 python benchmarks/bench_esdf.py --quick
 python benchmarks/bench_service.py --quick
+python benchmarks/bench_latency.py --quick
 nudge bench sphere --quick --out out/sphere-quick
 nudge demo --out out/demo
 "$(dirname "$0")/test_lerobot.sh"

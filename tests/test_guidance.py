@@ -117,6 +117,33 @@ def test_bad_input(setup):
         guide(A, q_t.float(), 1, 10)
 
 
+def test_off_schedule_steps_do_not_read_the_chunk(setup):
+    _, cost, dec, A, q_t = setup
+    guide = nudge.Guide(cost, dec, w=1e-3, schedule=("last", 2))
+    bad = A.clone()
+    bad[0, 0, 0] = float("nan")
+    out, info = guide(bad, q_t, 5, 10)  # off the schedule: the identity, no check, no host sync
+    assert out is bad and not info.active and info.reason == "weight 0"
+    with pytest.raises(ValueError, match="A0_hat contains"):
+        guide(bad, q_t, 2, 10)  # on the schedule the chunk is checked before any guidance
+
+
+def test_a_fresh_guide_compiles_first_under_inference_mode():
+    # Nothing evaluated eagerly before compiling: every constant cache must already exist.
+    robot = nudge.load_robot("panda")
+    world = Union([Box(center=(0.45, 0.0, 0.45), half_extents=(0.06, 0.08, 0.06))])
+    guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointDelta(robot, action_scale=0.05), w=1.0)
+    step = torch.compile(lambda a, q: guide(a, q, 1, 10)[0], dynamic=False)
+    g = torch.Generator().manual_seed(1)
+    A = torch.randn(2, 16, 7, generator=g)
+    q_t = torch.tensor(READY).expand(2, 7).contiguous()
+    with torch.inference_mode():
+        compiled = step(A, q_t)
+        eager = guide(A, q_t, 1, 10)[0]
+    torch.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-6)
+    assert not torch.equal(eager, A)  # the chunk was actually nudged
+
+
 def test_calibrate_kappa_is_the_median_nonzero_linf_norm(setup, tmp_path):
     _, cost, dec, A, q_t = setup
     cal = nudge.calibrate_kappa(cost, dec, A, q_t, meta={"seed": 0})

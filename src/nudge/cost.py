@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import torch
 
+from nudge._consts import EAGER_DTYPES, build_constants
 from ._checks import check_tensor, is_compiling
 from .robot.model import Robot
 from .world.base import SDF
@@ -93,6 +94,8 @@ class CollisionCost:
         self.d_safe = float(d_safe)
         self.substeps = substeps
         self._interp: dict[tuple, torch.Tensor] = {}  # cached constants per (kind, dtype, device)
+        for dt in EAGER_DTYPES:  # never first built inside a compiled trace (nudge._consts)
+            self._threshold(dt, torch.device("cpu"))
 
     # ----------------------------------------------------------------- helpers
     def _check(self, q_traj: object, q_start: object | None) -> torch.Tensor:
@@ -111,8 +114,7 @@ class CollisionCost:
         key = ("threshold", dtype, device)
         t = self._interp.get(key)
         if t is None:
-            with torch.inference_mode(False):
-                t = self._interp[key] = self.robot.radii(dtype, device) + self.d_safe
+            t = self._interp[key] = build_constants(lambda: self.robot.radii(dtype, device) + self.d_safe)
         return t
 
     def _interp_matrix(self, n_in: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -128,8 +130,7 @@ class CollisionCost:
                     W[i * n + k, i] = 1.0 - s
                     W[i * n + k, i + 1] += s
             W[-1, -1] = 1.0
-            with torch.inference_mode(False):
-                W = self._interp[key] = W.to(dtype=dtype, device=device)
+            W = self._interp[key] = build_constants(lambda: W.to(dtype=dtype, device=device))
         return W
 
     def _dense(self, q: torch.Tensor, q_start: torch.Tensor | None):

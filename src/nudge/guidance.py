@@ -177,10 +177,16 @@ class Guide:
 
     # ------------------------------------------------------------------ the step
     def __call__(self, A0_hat: torch.Tensor, q_t: torch.Tensor, step: int, num_steps: int):
-        """One guided update (module doc). Returns ``(A0_tilde, GuideInfo)``."""
-        A, q_t = self._check(A0_hat, q_t)
+        """One guided update (module doc). Returns ``(A0_tilde, GuideInfo)``.
+
+        A step whose weight is 0 (off the schedule) returns ``A0_hat`` itself without
+        reading it: no input checks, no host synchronisation, nothing emitted.
+        """
         w = self.weight(step, num_steps)
-        reason = ("weight 0" if w == 0.0 else "empty world" if self.cost.world.is_empty
+        if w == 0.0:
+            return A0_hat, GuideInfo(step, num_steps, 0.0, False, "weight 0")
+        A, q_t = self._check(A0_hat, q_t)
+        reason = ("empty world" if self.cost.world.is_empty
                   else "robot has no spheres" if self.cost.robot.n_spheres == 0 else "")
         if reason:
             return A0_hat, GuideInfo(step, num_steps, 0.0, False, reason)

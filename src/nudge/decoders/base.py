@@ -23,6 +23,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from nudge._consts import EAGER_DTYPES, build_constants
 from .._checks import check_tensor
 from ..robot.model import Robot
 from .normalize import Normalizer
@@ -94,16 +95,17 @@ class ActionDecoder:
         self._beta = norm.offset[dims] * scale
         self._affine = not (np.all(self._alpha == 1.0) and np.all(self._beta == 0.0))
         self._consts: dict[tuple, tuple[torch.Tensor, ...]] = {}
+        for dt in EAGER_DTYPES:  # never first built inside a compiled trace (nudge._consts)
+            self._c(dt, torch.device("cpu"))
 
     # ------------------------------------------------------------------ helpers
     def _c(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         key = (dtype, device)
         c = self._consts.get(key)
         if c is None:
-            with torch.inference_mode(False):
-                c = (torch.as_tensor(self._alpha, dtype=dtype, device=device),
-                     torch.as_tensor(self._beta, dtype=dtype, device=device),
-                     torch.as_tensor(self.arm_dims, dtype=torch.long, device=device))
+            c = build_constants(lambda: (torch.as_tensor(self._alpha, dtype=dtype, device=device),
+                                         torch.as_tensor(self._beta, dtype=dtype, device=device),
+                                         torch.as_tensor(self.arm_dims, dtype=torch.long, device=device)))
             self._consts[key] = c
         return c
 

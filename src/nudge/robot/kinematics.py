@@ -36,8 +36,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from nudge._consts import EAGER_DTYPES, build_constants
 from .description import KinematicTree
 from .spheres import Sphere
+
+_CPU = torch.device("cpu")
 
 __all__ = ["Kinematics", "SphereCentersFunction"]
 
@@ -143,6 +146,9 @@ class Kinematics:
         )
         self._cache: dict[tuple, _Consts] = {}
         self._idx_cache: dict[tuple, torch.Tensor] = {}
+        for dt in EAGER_DTYPES:  # never first built inside a compiled trace (nudge._consts)
+            self.consts(dt, _CPU)
+        self._index("link", self.tree.link_frame + 1, _CPU)
 
     # ------------------------------------------------------------------ constants
     def consts(self, dtype: torch.dtype, device: torch.device) -> _Consts:
@@ -154,8 +160,8 @@ class Kinematics:
         key = (dtype, device)
         c = self._cache.get(key)
         if c is None:
-            with torch.inference_mode(False):
-                c = _Consts(**{k: torch.as_tensor(v, dtype=dtype, device=device) for k, v in self._np.items()})
+            c = build_constants(lambda: _Consts(**{k: torch.as_tensor(v, dtype=dtype, device=device)
+                                                   for k, v in self._np.items()}))
             self._cache[key] = c
         return c
 
@@ -174,8 +180,8 @@ class Kinematics:
         key = (name, device)
         idx = self._idx_cache.get(key)
         if idx is None:
-            with torch.inference_mode(False):
-                idx = self._idx_cache[key] = torch.as_tensor(values, dtype=torch.long, device=device)
+            idx = self._idx_cache[key] = build_constants(lambda: torch.as_tensor(values, dtype=torch.long,
+                                                                                 device=device))
         return idx
 
     # ------------------------------------------------------------------ FK

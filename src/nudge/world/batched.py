@@ -22,6 +22,8 @@ from typing import Iterable, Sequence
 
 import torch
 
+from nudge._consts import build_constants
+
 __all__ = ["ParamCache", "RigidPose", "Batch", "select_min", "columns_to_rows", "box_core"]
 
 _F64 = torch.float64
@@ -67,11 +69,10 @@ class ParamCache:
     def get(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, ...]:
         hit = self._cache.get((dtype, device))
         if hit is None:
-            with torch.inference_mode(False):
-                hit = tuple(
-                    (t * _EPS[dtype] if i in self._eps_scaled else t).to(device, dtype)
-                    for i, t in enumerate(self._master)
-                )
+            hit = build_constants(lambda: tuple(
+                (t * _EPS[dtype] if i in self._eps_scaled else t).to(device, dtype)
+                for i, t in enumerate(self._master)
+            ))
             self._cache[(dtype, device)] = hit
         return hit
 
