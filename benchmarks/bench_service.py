@@ -24,7 +24,6 @@ import sys
 import time
 from pathlib import Path
 
-import torch
 
 from nudge.world import (Box, DepthFrame, DepthSender, EsdfClient, LiveWorld, PinholeIntrinsics, Sphere, Union,
                          VoxelESDF, look_at, render_depth)
