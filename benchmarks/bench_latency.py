@@ -63,21 +63,25 @@ class Timed:
         return out
 
 
-def loop_stages(denoiser, guide, cond, noise, runs: int) -> dict:
-    """Median over runs of the loop total, the mean network step and the guidance time
-    (the guide's calls on the last steps), all measured inside the same sampler runs."""
-    totals, steps, guidance = [], [], []
+def loop_stages(denoiser, guides: dict, cond, noise, runs: int) -> dict:
+    """Per configuration (name -> guide or None): medians over runs of the loop total, the
+    mean network step and the time in guide calls, all measured inside the same sampler
+    runs. The configurations take turns run by run, so a slow moment on the machine hits
+    them alike."""
+    rec = {name: ([], [], []) for name in guides}
     for i in range(5 + runs):
-        net_t = Timed(denoiser)
-        guide_t = Timed(guide) if guide is not None else None
-        t0 = time.perf_counter()
-        flow_sample(net_t, cond, Q0, guide_t, STEPS, noise=noise)
-        if i >= 5:
-            totals.append(time.perf_counter() - t0)
-            steps.append(net_t.total / net_t.calls)
-            guidance.append(guide_t.total if guide_t is not None else 0.0)
-    return dict(total=1e3 * statistics.median(totals), step=1e3 * statistics.median(steps),
-                guidance=1e3 * statistics.median(guidance))
+        for name, guide in guides.items():
+            net_t = Timed(denoiser)
+            guide_t = Timed(guide) if guide is not None else None
+            t0 = time.perf_counter()
+            flow_sample(net_t, cond, Q0, guide_t, STEPS, noise=noise)
+            if i >= 5:
+                total, step, guidance = rec[name]
+                total.append(time.perf_counter() - t0)
+                step.append(net_t.total / net_t.calls)
+                guidance.append(guide_t.total if guide_t is not None else 0.0)
+    return {name: dict(total=1e3 * statistics.median(t), step=1e3 * statistics.median(st),
+                       guidance=1e3 * statistics.median(gu)) for name, (t, st, gu) in rec.items()}
 
 
 class _Last:
@@ -120,14 +124,14 @@ def main(argv: list[str] | None = None) -> None:
         # Weight 0 is the unguided sampler, bit for bit: the guided runs differ only by the nudge.
         zero = nudge.Guide(guide.cost, decoder, w=0.0, schedule=("last", GUIDED))
         assert torch.equal(flow_sample(denoiser, cond, Q0, zero, STEPS, noise=noise), A0)
-        eager = {g: loop_stages(denoiser, guide if g else None, cond, noise, runs) for g in (False, True)}
+        eager = loop_stages(denoiser, {False: None, True: guide}, cond, noise, runs)
     compiled = {}
     if not (args.quick or args.no_compile):
         net_c = torch.compile(net, dynamic=False)
         step_c = torch.compile(lambda a, q, k: guide(a, q, step=k, num_steps=STEPS)[0], dynamic=False)
         with torch.inference_mode():
-            for name, g in (("none", None), ("eager", guide), ("compiled", _Last(step_c, GUIDED))):
-                compiled[name] = loop_stages(lambda x, t, c: net_c(x, t, c), g, cond, noise, runs)
+            compiled = loop_stages(lambda x, t, c: net_c(x, t, c),
+                                   {"none": None, "eager": guide, "compiled": _Last(step_c, GUIDED)}, cond, noise, runs)
 
     def row(stage, base, nudged):
         delta = nudged if base is None else None if nudged is None else nudged - base

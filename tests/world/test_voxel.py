@@ -174,6 +174,22 @@ def test_long_axes_clamp_inside_the_padding(dtype):
     assert torch.all(d == e.band) and torch.all(g == 0)  # beyond the grid: free, no out-of-bounds read
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_query_matches_eager(dtype):
+    g = torch.Generator().manual_seed(4)
+    e = VoxelESDF(torch.rand(9, 7, 8, generator=g) * 0.1 - 0.05, (0.1, -0.2, 0.0), 0.03)
+    # Inside, on the faces, in the free padding and far outside; with a batch shape.
+    P = (torch.rand(2, 300, 3, generator=g, dtype=torch.float64) * 0.5 - 0.1).to(dtype)
+    P[0, :3] = torch.tensor([[1e3, 0, 0], [-1e3, 1e3, -1e3], [0.1, -0.2, 0.0]], dtype=dtype)
+    compiled = torch.compile(lambda p: e.distance(p), dynamic=False)
+    with torch.inference_mode():
+        d_c, g_c = compiled(P)
+        d_e, g_e = e.distance(P)
+    tol = dict(rtol=1e-5, atol=1e-5) if dtype == torch.float32 else dict(rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(d_c, d_e, **tol)
+    torch.testing.assert_close(g_c, g_e, **tol)
+
+
 def test_points_that_require_grad_get_the_analytic_gradient():
     g = torch.Generator().manual_seed(3)
     e = VoxelESDF(torch.rand(6, 5, 7, generator=g, dtype=torch.float64) * 0.1 - 0.05, (0, 0, 0), 0.05)

@@ -45,7 +45,7 @@ from pathlib import Path
 
 import torch
 
-from nudge._checks import check_tensor
+from nudge._checks import check_tensor, is_compiling
 from nudge.world.distance_transform import edt_band, splat_band
 from nudge.world.primitives import check_points
 
@@ -290,7 +290,9 @@ class VoxelESDF:
             if bool(bad.any()):
                 raise ValueError(f"{int(bad.sum())} point(s) lie outside the ESDF grid box "
                                  f"(origin {self.origin}, shape {self.shape}, voxel {self.voxel_size} m)")
-        if P.requires_grad and torch.is_grad_enabled():
+        if is_compiling():
+            dist, grad = self._interpolate_traced(P, *consts)
+        elif P.requires_grad and torch.is_grad_enabled():
             dist, grad = _Query.apply(P, consts)
         else:
             dist, grad = self._interpolate(P, *consts)
@@ -331,6 +333,25 @@ class VoxelESDF:
         torch.addcmul(t0, fx, zd, out=zi)
         Z = Z.view(6, N)
         return Z[5], Z[2:5].mul_(inv).T  # index units -> metres
+
+    @staticmethod
+    def _interpolate_traced(P, flat, inv, A, off, hi, strides, corners, idx_int):
+        """The same interpolant for ``torch.compile`` traces: functional code (no ``out=``
+        buffers or views), which inductor fuses into a few loops around one gather; eager,
+        :meth:`_interpolate` is faster. Equal to it up to float rounding."""
+        uc = torch.minimum(torch.addmm(off, A, P.T).clamp_min(0.0), hi)  # [3, N]
+        i0 = uc.floor()
+        fx, fy, fz = uc - i0
+        idx = (strides[:1] @ i0.to(strides.dtype) + corners).to(idx_int)  # [8, N]
+        c = flat[idx.reshape(-1)].view(2, 2, 2, -1)  # [cx, cy, cz, N]
+        dz = c[:, :, 1] - c[:, :, 0]  # [x, y, N]
+        vz = c[:, :, 0] + fz * dz
+        dy = vz[:, 1] - vz[:, 0]  # [x, N]
+        vy = vz[:, 0] + fy * dy
+        dzy = dz[:, 0] + fy * (dz[:, 1] - dz[:, 0])
+        gx = vy[1] - vy[0]
+        grad = torch.stack((gx, dy[0] + fx * (dy[1] - dy[0]), dzy[0] + fx * (dzy[1] - dzy[0])), -1) * inv
+        return vy[0] + fx * gx, grad
 
     # ------------------------------------------------------------------ utilities
     def to(self, device: torch.device | str) -> VoxelESDF:
