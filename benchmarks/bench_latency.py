@@ -3,10 +3,11 @@
 The paper's table "UR5 inference latency": pi0 on a UR5, H = 50 joint deltas, 10 Euler
 flow-matching steps, guidance on the last 2, eager and compiled. pi0 itself cannot run
 here, so the action expert is a stand-in: the shipped sphere policy's network (a residual
-FiLM MLP, 3.9 M parameters) at H = 50 x 6 on the built-in UR5e, randomly initialised
+FiLM MLP, 3.6 M parameters) at H = 50 x 6 on the built-in UR5e, randomly initialised
 (timing does not depend on the weights). What is measured is exactly what NUDGE adds: the
 same sampler, noise and network, unguided and guided against a voxel ESDF built from one
-640x480 depth frame of a table-top scene. Median of 30 runs after 5 warm-ups, one CPU
+640x480 depth frame of a table-top scene, with the arm's wrist 3 mm from an obstacle so
+the guide really moves the chunk (the run checks that it does). Median of 30 runs after 5 warm-ups, one CPU
 thread, B = 1. The ESDF build is listed too; in deployment it runs in the ESDF server's
 process, beside the policy, not in its inference path.
 
@@ -16,6 +17,7 @@ process, beside the policy, not in its inference path.
 
 from __future__ import annotations
 
+import math
 import statistics
 import sys
 import time
@@ -34,7 +36,7 @@ from bench_esdf import BOXES, GRIDS, SPHERES, K  # the same table-top scene, cam
 from common import bench_args, machine_info, markdown_table, write_results
 
 H, STEPS, GUIDED = 50, 10, 2
-Q0 = torch.tensor([[0.0, -1.2, 1.6, -1.9, -1.57, 0.0]])  # UR5e above the table
+Q0 = torch.tensor([[math.pi, -1.1, 1.75, -2.15, -1.57, 0.0]])  # UR5e's wrist 3 mm from the scene's obstacles
 
 
 def median_ms(fn, runs: int, warmup: int = 5) -> float:
@@ -124,6 +126,9 @@ def main(argv: list[str] | None = None) -> None:
         # Weight 0 is the unguided sampler, bit for bit: the guided runs differ only by the nudge.
         zero = nudge.Guide(guide.cost, decoder, w=0.0, schedule=("last", GUIDED))
         assert torch.equal(flow_sample(denoiser, cond, Q0, zero, STEPS, noise=noise), A0)
+        nudged = flow_sample(denoiser, cond, Q0, guide, STEPS, noise=noise)
+        shift = float((nudged - A0).abs().max())
+        assert shift > 1e-3, "the scene must put the arm within d_safe of an obstacle, or nothing is nudged"
         eager = loop_stages(denoiser, {False: None, True: guide}, cond, noise, runs)
     compiled = {}
     if not (args.quick or args.no_compile):
@@ -150,12 +155,14 @@ def main(argv: list[str] | None = None) -> None:
     cols = [("stage", "stage"), ("flow policy (ms)", "policy_ms"), ("+ NUDGE (ms)", "nudge_ms"), ("delta (ms)", "delta_ms")]
     table = markdown_table(rows, cols)
     print(f"UR5e, H = {H}, {STEPS} flow-matching steps, guidance on the last {GUIDED}; stand-in action expert "
-          f"with {n_params / 1e6:.1f} M parameters; median of {runs} runs")
+          f"with {n_params / 1e6:.1f} M parameters; median of {runs} runs; the nudge moves the chunk by up to "
+          f"{shift:.3f} (normalized units)")
     print(table)
     if not args.quick:
         cmd = "python benchmarks/bench_latency.py" + (" --no-compile" if args.no_compile else "")
         record = dict(command=cmd, machine=machine_info(), threads=1, robot="ur5e", H=H, steps=STEPS,
-                      guided_steps=GUIDED, expert_params=n_params, runs=runs, rows=rows)
+                      guided_steps=GUIDED, expert_params=n_params, runs=runs, q0=Q0[0].tolist(),
+                      max_nudge=shift, rows=rows)
         write_results(args.out, "bench_latency", record, table)
 
 

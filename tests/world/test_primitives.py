@@ -132,9 +132,16 @@ def test_compile_matches_eager(case):
     torch.testing.assert_close(g_c, g)
 
 
-def test_composes_with_autograd(case):
-    """The fields are plain torch ops: autograd of dist reproduces the analytic grad."""
-    sdf = case.make()
+@pytest.mark.parametrize("made_in_inference", [False, True])
+def test_composes_with_autograd(case, made_in_inference):
+    """The fields are plain torch ops: autograd of dist reproduces the analytic grad, also
+    for fields built (and first queried) under inference mode."""
+    if made_in_inference:
+        with torch.inference_mode():
+            sdf = case.make()
+            sdf.distance(torch.zeros(1, 3, dtype=F64))
+    else:
+        sdf = case.make()
     p = torch.as_tensor(random_points(200, 13), dtype=F64).requires_grad_(True)
     d, g = sdf.distance(p)
     (d_grad,) = torch.autograd.grad(d.sum(), p)

@@ -31,6 +31,8 @@ def test_misses_far_range_and_camera_inside_are_no_return():
     assert float(near[K.height // 2, K.width // 2]) == pytest.approx(1.0, abs=1e-6)
     assert torch.all(render_depth(floor, K, T, max_depth=0.5) == 0)  # the floor is beyond range
     assert torch.all(render_depth(Sphere(center=(0, 0, 1.0), radius=0.3), K, T) == 0)  # inside the sphere
+    for z in (5e-7, -5e-7):  # a camera within tol of a surface (either side) sees nothing, never < 0
+        assert torch.all(render_depth(floor, K, look_at((0.0, 0.0, z), (0.3, 0.0, 1.0))) == 0)
     sky = render_depth(Union([floor]), K, look_at((0.0, 0.0, 1.0), (1.0, 0.0, 2.0)))
     assert bool((sky[: K.height // 4] == 0).all())  # rays going up never hit the floor
 

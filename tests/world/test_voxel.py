@@ -190,6 +190,19 @@ def test_compiled_query_matches_eager(dtype):
     torch.testing.assert_close(g_c, g_e, **tol)
 
 
+def test_autograd_after_an_inference_mode_query_eager_and_compiled():
+    e = VoxelESDF(torch.rand(20, 20, 20, generator=torch.Generator().manual_seed(5)) * 0.2 - 0.1, (0, 0, 0), 0.05)
+    P = torch.rand(100, 3, generator=torch.Generator().manual_seed(6))
+    with torch.inference_mode():
+        _, g_ref = e.distance(P)  # the guide's usual first query builds the tables here
+    for fn in (e.distance, torch.compile(lambda p: e.distance(p), dynamic=False)):
+        Pg = P.clone().requires_grad_()
+        d, g = fn(Pg)
+        (back,) = torch.autograd.grad(d.sum(), Pg)
+        torch.testing.assert_close(back, g_ref, rtol=1e-5, atol=1e-6)
+        assert not g.requires_grad
+
+
 def test_points_that_require_grad_get_the_analytic_gradient():
     g = torch.Generator().manual_seed(3)
     e = VoxelESDF(torch.rand(6, 5, 7, generator=g, dtype=torch.float64) * 0.1 - 0.05, (0, 0, 0), 0.05)

@@ -70,7 +70,7 @@ class ParamCache:
         hit = self._cache.get((dtype, device))
         if hit is None:
             hit = build_constants(lambda: tuple(
-                (t * _EPS[dtype] if i in self._eps_scaled else t).to(device, dtype)
+                (t * _EPS[dtype] if i in self._eps_scaled else t).to(device, dtype, copy=True)
                 for i, t in enumerate(self._master)
             ))
             self._cache[(dtype, device)] = hit

@@ -45,7 +45,9 @@ def render_depth(sdf, intrinsics: PinholeIntrinsics, T_world_camera: torch.Tenso
     Sphere tracing in float64: each pixel's ray advances by the field's distance until
     it is within ``tol`` of a surface (a hit, refined by one Newton step along the ray
     with the field's gradient, so the depth is exact to float32 rounding), passes ``max_depth`` or runs out of
-    ``max_steps`` (no return -- the grazing rays at silhouettes, as on real sensors).
+    ``max_steps`` (no return -- the grazing rays at silhouettes, as on real sensors; rays
+    skimming a large surface, like a floor seen at a shallow angle far away, may need more
+    than the default 256 steps).
     ``sdf`` is anything with the SDF protocol whose ``dist`` never exceeds the true
     distance (every analytic primitive and ``Union``; a truncated ``VoxelESDF`` too).
     A camera inside an obstacle sees nothing (0).
@@ -69,12 +71,13 @@ def render_depth(sdf, intrinsics: PinholeIntrinsics, T_world_camera: torch.Tenso
             if active.numel() == 0:
                 break
             phi, grad = sdf.distance(o + t[active, None] * d[active])
-            hit = (phi < tol) & (phi > -tol) | (phi <= -tol) & (t[active] > 0)
+            started = t[active] > 0  # a camera on or inside a surface sees nothing
+            hit = started & (phi < tol)
             # One Newton step along the ray (d phi / d t = grad . d) lands on the surface.
             cos = -(grad[hit] * d[active[hit]]).sum(-1)
             t_hit = t[active[hit]] + torch.where(cos > 1e-3, phi[hit] / cos.clamp_min(1e-3), phi[hit])
-            depth[active[hit]] = t_hit / length[active[hit]]
+            depth[active[hit]] = t_hit.clamp_min(0.0) / length[active[hit]]
             t[active] += phi.clamp_min(0.0)
-            keep = ~hit & (phi > -tol) & (t[active] <= t_max[active])
+            keep = ~hit & (started | (phi >= tol)) & (t[active] <= t_max[active])
             active = active[keep]
     return depth.reshape(K.height, K.width).to(torch.float32)

@@ -46,6 +46,7 @@ from pathlib import Path
 import torch
 
 from nudge._checks import check_tensor, is_compiling
+from nudge._consts import build_constants
 from nudge.world.distance_transform import edt_band, splat_band
 from nudge.world.primitives import check_points
 
@@ -244,28 +245,31 @@ class VoxelESDF:
         key = (dtype, device)
         c = self._cache.get(key)
         if c is None:
-            nx, ny, nz = self.shape
-            pad = torch.nn.functional.pad(self.values.to(device, dtype)[None, None], (2, 2, 2, 2, 2, 2),
-                                          value=self.band)
-            flat = pad.reshape(-1)
-            py, pz = ny + 4, nz + 4
-            inv = 1.0 / self.voxel_size
-            # Padded index: u = (p - origin) / voxel - 0.5 + 2 = A p + off.
-            A = torch.eye(3, dtype=dtype, device=device) * inv
-            off = (torch.tensor(self.origin, dtype=dtype, device=device) * -inv + 1.5).view(3, 1)
-            # Largest index below the last padded centre, in the query dtype: floor() <= n + 2.
-            top = torch.tensor([nx + 3, ny + 3, nz + 3], dtype=dtype, device=device)
-            hi = torch.nextafter(top, torch.zeros_like(top)).view(3, 1)
-            idx_dt = torch.float64 if flat.numel() >= 2**24 else dtype  # exact integer arithmetic
-            # Corner row 4 cx + 2 cy + cz: the strides, plus the corner's flat offset.
-            strides = torch.tensor([py * pz, pz, 1], dtype=idx_dt, device=device).expand(8, 3).contiguous()
-            corners = torch.tensor([a * py * pz + b * pz + c for a in (0, 1) for b in (0, 1) for c in (0, 1)],
-                                   device=device, dtype=idx_dt).view(8, 1)
-            idx_int = torch.int32 if flat.numel() < 2**31 else torch.int64
-            c = (flat, torch.tensor(inv, dtype=dtype, device=device), A, off, hi, strides, corners, idx_int)
-            self._cache[key] = c
+            c = self._cache[key] = build_constants(lambda: self._build_consts(dtype, device))
         self._last = (dtype, device, c)
         return c
+
+    def _build_consts(self, dtype: torch.dtype, device: torch.device):
+        """What :meth:`_consts` caches (built outside inference mode, see ``nudge._consts``)."""
+        nx, ny, nz = self.shape
+        pad = torch.nn.functional.pad(self.values.to(device, dtype)[None, None], (2, 2, 2, 2, 2, 2),
+                                      value=self.band)
+        flat = pad.reshape(-1)
+        py, pz = ny + 4, nz + 4
+        inv = 1.0 / self.voxel_size
+        # Padded index: u = (p - origin) / voxel - 0.5 + 2 = A p + off.
+        A = torch.eye(3, dtype=dtype, device=device) * inv
+        off = (torch.tensor(self.origin, dtype=dtype, device=device) * -inv + 1.5).view(3, 1)
+        # Largest index below the last padded centre, in the query dtype: floor() <= n + 2.
+        top = torch.tensor([nx + 3, ny + 3, nz + 3], dtype=dtype, device=device)
+        hi = torch.nextafter(top, torch.zeros_like(top)).view(3, 1)
+        idx_dt = torch.float64 if flat.numel() >= 2**24 else dtype  # exact integer arithmetic
+        # Corner row 4 cx + 2 cy + cz: the strides, plus the corner's flat offset.
+        strides = torch.tensor([py * pz, pz, 1], dtype=idx_dt, device=device).expand(8, 3).contiguous()
+        corners = torch.tensor([a * py * pz + b * pz + c for a in (0, 1) for b in (0, 1) for c in (0, 1)],
+                               device=device, dtype=idx_dt).view(8, 1)
+        idx_int = torch.int32 if flat.numel() < 2**31 else torch.int64
+        return (flat, torch.tensor(inv, dtype=dtype, device=device), A, off, hi, strides, corners, idx_int)
 
     def distance(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``points [..., 3]`` (world, metres) -> ``(dist [...], grad [..., 3])``, same dtype/device.
@@ -290,10 +294,10 @@ class VoxelESDF:
             if bool(bad.any()):
                 raise ValueError(f"{int(bad.sum())} point(s) lie outside the ESDF grid box "
                                  f"(origin {self.origin}, shape {self.shape}, voxel {self.voxel_size} m)")
-        if is_compiling():
-            dist, grad = self._interpolate_traced(P, *consts)
-        elif P.requires_grad and torch.is_grad_enabled():
+        if P.requires_grad and torch.is_grad_enabled():
             dist, grad = _Query.apply(P, consts)
+        elif is_compiling():
+            dist, grad = self._interpolate_traced(P, *consts)
         else:
             dist, grad = self._interpolate(P, *consts)
         return dist.reshape(shape[:-1]), grad.reshape(shape)
