@@ -90,10 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     for scene_name, world in scenes().items():
         cost = nudge.CollisionCost(robot, world, d_safe=d_safe)
         baseline = PkBaseline(robot, world, d_safe)
-        compiled = None if args.no_compile else torch.compile(cost.__call__, dynamic=False)
-        rows += run_scene(scene_name, robot, cost, baseline, compiled, grid, repeats, ready, gen)
+        rows += run_scene(scene_name, robot, cost, baseline, not args.no_compile, grid, repeats, ready, gen)
     cols = [("scene", "scene"), ("H", "H"), ("B", "B"), ("nudge eager (ms)", "nudge_eager_ms"),
-            ("nudge inference_mode (ms)", "nudge_inference_mode_ms"), ("nudge compiled (ms)", "nudge_compiled_ms"),
+            ("nudge inference_mode (ms)", "nudge_inference_mode_ms"), ("nudge compiled, inference_mode (ms)", "nudge_compiled_ms"),
             ("pytorch_kinematics + autograd (ms)", "pk_autograd_ms"), ("speed-up (eager)", "speedup_eager")]
     table = markdown_table(rows, cols)
     print("\n" + table)
@@ -125,9 +124,14 @@ def run_scene(scene_name, robot, cost, baseline, compiled, grid, repeats, ready,
             t_inf = time_call(lambda: cost(q), repeats)
         t_base = time_call(lambda: baseline(q), max(repeats // 4, 10))
         t_comp = None
-        if compiled is not None:
-            compiled(q)  # compile outside the timing
-            t_comp = time_call(lambda: compiled(q), repeats)
+        if compiled:  # under inference mode, as guidance runs inside a policy
+            # A fresh compile per configuration: dynamo's per-code-object cache (8 entries)
+            # would otherwise fill up across scenes and shapes and fall back to eager.
+            torch._dynamo.reset()
+            compiled_cost = torch.compile(cost.__call__, dynamic=False)
+            with torch.inference_mode():
+                compiled_cost(q)  # compile outside the timing
+                t_comp = time_call(lambda: compiled_cost(q), repeats)
         rows.append(dict(scene=scene_name, H=H, B=B, spheres=robot.n_spheres, nudge_eager_ms=t_eager,
                          nudge_inference_mode_ms=t_inf, nudge_compiled_ms=t_comp, pk_autograd_ms=t_base,
                          speedup_eager=t_base / t_eager, in_contact=float((v > 0).float().mean())))

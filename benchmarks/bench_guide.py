@@ -88,9 +88,11 @@ def main(argv: list[str] | None = None) -> int:
             t_eager = time_call(step, repeats)
             t_comp = None
             if not args.no_compile and name == "joint delta":  # the IK loop stays eager (docs/ik.md)
+                torch._dynamo.reset()  # a fresh compile per configuration (dynamo caches per code object)
                 compiled = torch.compile(lambda a, q: guide(a, q, 1, 10)[0], dynamic=False)
-                compiled(A, q_t)
-                t_comp = time_call(lambda: compiled(A, q_t), repeats)
+                with torch.inference_mode():  # as guidance runs inside a policy
+                    compiled(A, q_t)
+                    t_comp = time_call(lambda: compiled(A, q_t), repeats)
             t_base = speedup = None
             if name == "joint delta":
                 ours = guide(A, q_t, 1, 10)[0]
@@ -105,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{'-' if t_comp is None else f'{t_comp:7.3f}'}  baseline "
                   f"{'-' if t_base is None else f'{t_base:7.3f}'}", flush=True)
     cols = [("decoder", "decoder"), ("H", "H"), ("B", "B"), ("guide step eager (ms)", "eager_ms"),
-            ("compiled (ms)", "compiled_ms"), ("pytorch_kinematics + autograd (ms)", "pk_autograd_ms"),
+            ("compiled, inference_mode (ms)", "compiled_ms"), ("pytorch_kinematics + autograd (ms)", "pk_autograd_ms"),
             ("speed-up (eager)", "speedup_eager")]
     table = markdown_table(rows, cols)
     print("\n" + table)
