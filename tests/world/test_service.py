@@ -82,12 +82,7 @@ def test_round_trip_frame_to_snapshot(server):
 
 
 def test_no_server_falls_back_within_the_timeout():
-    ctx = zmq.Context.instance()
-    probe = ctx.socket(zmq.PUB)
-    probe.bind(LOOPBACK)
-    addr = probe.getsockopt(zmq.LAST_ENDPOINT).decode()
-    probe.close(0)  # a free port with nobody on it
-    client = EsdfClient(addr, timeout_s=0.02)
+    client = EsdfClient(f"tcp://127.0.0.1:{free_port()}", timeout_s=0.02)  # nobody listens there
     t0 = time.perf_counter()
     s = client.snapshot()
     assert time.perf_counter() - t0 < 0.1
@@ -108,18 +103,23 @@ def test_guide_sees_an_empty_world_and_says_so():
     world.client.close()
 
 
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
 def _serve_forever(frames: str, snapshots: str) -> None:  # runs in a forked child process
     torch.set_num_threads(1)
     EsdfServer(frames, snapshots, GRID["origin"], extent=GRID["extent"]).serve()
 
 
 def test_killed_server_process_falls_back():
-    ctx = zmq.Context.instance()
-    addrs = []
-    for _ in range(2):
-        s = ctx.socket(zmq.PUB)
-        addrs.append(f"tcp://127.0.0.1:{s.bind_to_random_port('tcp://127.0.0.1')}")
-        s.close(0)
+    # Free ports from the OS: a plain socket releases its port on close, synchronously
+    # (a ZMQ socket's port is released later by the context's I/O thread).
+    addrs = [f"tcp://127.0.0.1:{free_port()}" for _ in range(2)]
     # fork: the child starts in milliseconds (torch is already imported) and is SIGKILLed below.
     proc = multiprocessing.get_context("fork").Process(target=_serve_forever, args=tuple(addrs), daemon=True)
     proc.start()
