@@ -25,7 +25,7 @@ import torch
 from scipy import ndimage
 
 import nudge
-from nudge.world import Box, DepthFrame, PinholeIntrinsics, Sphere, Union, VoxelESDF
+from nudge.world import Box, DepthFrame, PinholeIntrinsics, Sphere, Union, VoxelESDF, look_at
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import bench_args, machine_info, markdown_table, time_call, write_results
@@ -38,16 +38,16 @@ GRIDS = {"1.6 x 1.6 x 1.2 m": ((-0.3, -0.8, -0.2), (1.6, 1.6, 1.2)),
          "2 x 2 x 1.5 m": ((-0.5, -1.0, -0.3), (2.0, 2.0, 1.5))}
 
 
-def look_at(eye, target) -> np.ndarray:
-    """``T_world_camera`` of an OpenCV camera (z forward, y down) at ``eye`` looking at ``target``."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, (0.0, 0.0, 1.0))
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack((x, np.cross(z, x), z), 1)
-    T[:3, 3] = eye
-    return T
+def scene() -> Union:
+    """The table-top scene as analytic SDFs (SPHERES and BOXES)."""
+    return Union([Sphere(center=c, radius=r) for c, r in SPHERES] + [Box(center=c, half_extents=h)
+                                                                      for c, h in BOXES])
+
+
+def camera_frame(stamp: float = 0.0) -> DepthFrame:
+    """The benchmarks' 640x480 depth frame of :func:`scene`, exactly ray-cast."""
+    T = look_at((1.4, 0.0, 0.9), (0.5, 0.0, 0.05))
+    return DepthFrame(torch.from_numpy(ray_cast(T.numpy())), K, T, stamp=stamp)
 
 
 def ray_cast(T: np.ndarray) -> np.ndarray:
@@ -86,12 +86,10 @@ def query_points(robot) -> torch.Tensor:
 def main(argv: list[str] | None = None) -> None:
     args = bench_args(__doc__, argv, repeats=100)
     repeats = 10 if args.quick else args.repeats
-    T = look_at((1.4, 0.0, 0.9), (0.5, 0.0, 0.05))
-    frame = DepthFrame(torch.from_numpy(ray_cast(T)), K, torch.from_numpy(T), stamp=0.0)
+    frame = camera_frame()
     robot = nudge.load_robot("panda")
     P_robot = query_points(robot)
-    analytic = Union([Sphere(center=c, radius=r) for c, r in SPHERES] + [Box(center=c, half_extents=h)
-                                                                         for c, h in BOXES])
+    analytic = scene()
     rows = []
     grids = list(GRIDS.items())[:1] if args.quick else list(GRIDS.items())
     for name, (origin, extent) in grids:

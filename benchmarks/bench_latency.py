@@ -29,10 +29,10 @@ import nudge
 from nudge.bench.sphere.policy import ChunkDenoiser
 from nudge.decoders import JointDelta
 from nudge.samplers import flow_sample
-from nudge.world import Box, DepthFrame, Sphere, Union, VoxelESDF, look_at, render_depth
+from nudge.world import VoxelESDF
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_esdf import BOXES, GRIDS, SPHERES, K  # the same table-top scene, camera and grid
+from bench_esdf import GRIDS, camera_frame  # the same table-top frame and grid
 from common import bench_args, machine_info, markdown_table, write_results
 
 H, STEPS, GUIDED = 50, 10, 2
@@ -86,14 +86,15 @@ def loop_stages(denoiser, guides: dict, cond, noise, runs: int) -> dict:
                        guidance=1e3 * statistics.median(gu)) for name, (t, st, gu) in rec.items()}
 
 
-class _Last:
-    """A guide callable for compiled graphs: the compiled step on the last ``n`` steps only."""
+class _Scheduled:
+    """A guide callable for compiled graphs: the compiled step only where the guide's own
+    schedule gives a weight (one graph per guided step, not one per step)."""
 
-    def __init__(self, fn, n: int) -> None:
-        self.fn, self.n = fn, n
+    def __init__(self, guide, fn) -> None:
+        self.guide, self.fn = guide, fn
 
     def __call__(self, A0_hat, q_t, step: int, num_steps: int):
-        return (self.fn(A0_hat, q_t, step) if step <= self.n else A0_hat), None
+        return (self.fn(A0_hat, q_t, step) if self.guide.weight(step, num_steps) else A0_hat), None
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -102,10 +103,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.manual_seed(0)
     robot = nudge.load_robot("ur5e")
     origin, extent = GRIDS["1.6 x 1.6 x 1.2 m"]
-    scene = Union([Sphere(center=c, radius=r) for c, r in SPHERES] + [Box(center=c, half_extents=h)
-                                                                      for c, h in BOXES])
-    T = look_at((1.4, 0.0, 0.9), (0.5, 0.0, 0.05))
-    frame = DepthFrame(render_depth(scene, K, T, max_depth=3.0), K, T, stamp=0.0)
+    frame = camera_frame()
     t_env = median_ms(lambda: VoxelESDF.from_depth(frame, origin, extent=extent), runs)
     esdf = VoxelESDF.from_depth(frame, origin, extent=extent)
 
@@ -136,7 +134,7 @@ def main(argv: list[str] | None = None) -> None:
         step_c = torch.compile(lambda a, q, k: guide(a, q, step=k, num_steps=STEPS)[0], dynamic=False)
         with torch.inference_mode():
             compiled = loop_stages(lambda x, t, c: net_c(x, t, c),
-                                   {"none": None, "eager": guide, "compiled": _Last(step_c, GUIDED)}, cond, noise, runs)
+                                   {"none": None, "eager": guide, "compiled": _Scheduled(guide, step_c)}, cond, noise, runs)
 
     def row(stage, base, nudged):
         delta = nudged if base is None else None if nudged is None else nudged - base

@@ -25,14 +25,12 @@ import time
 from pathlib import Path
 
 
-from nudge.world import (Box, DepthFrame, DepthSender, EsdfClient, LiveWorld, PinholeIntrinsics, Sphere, Union,
-                         VoxelESDF, look_at, render_depth)
+from nudge.world import DepthFrame, DepthSender, EsdfClient, LiveWorld, VoxelESDF
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_esdf import BOXES, GRIDS, SPHERES  # the same table-top scene and grid
+from bench_esdf import GRIDS, camera_frame  # the same table-top frame and grid
 from common import bench_args, machine_info, markdown_table, time_call, write_results
 
-K = PinholeIntrinsics(fx=615.0, fy=615.0, cx=319.5, cy=239.5, width=640, height=480)
 GRID = "1.6 x 1.6 x 1.2 m"
 FPS = 30.0
 
@@ -52,11 +50,8 @@ def main(argv: list[str] | None = None) -> None:
     args = bench_args(__doc__, argv, repeats=90)
     n_frames = 15 if args.quick else args.repeats
     origin, extent = GRIDS[GRID]
-    scene = Union([Sphere(center=c, radius=r) for c, r in SPHERES] + [Box(center=c, half_extents=h)
-                                                                      for c, h in BOXES])
-    T = look_at((1.4, 0.0, 0.9), (0.5, 0.0, 0.05))
-    depth = render_depth(scene, K, T, max_depth=3.0)
-    frame = DepthFrame(depth, K, T, stamp=0.0)
+    frame = camera_frame()
+    K, T, depth = frame.intrinsics, frame.T_world_camera, frame.depth
     t_build = time_call(lambda: VoxelESDF.from_depth(frame, origin, extent=extent), 20, warmup=3)
 
     frames_addr, snaps_addr = (f"tcp://127.0.0.1:{free_port()}" for _ in range(2))
