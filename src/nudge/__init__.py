@@ -14,7 +14,7 @@ from nudge import decoders, ik, rotations, samplers, world
 from nudge.cost import CollisionCost, CostDiagnostics
 from nudge.guidance import Guide, GuideInfo, KappaCalibration, calibrate_kappa, rho_to_w, w_to_rho
 from nudge.robot.model import Robot, builtin_robots, load_robot
-from nudge.robot.spheres import Payload, Sphere
+from nudge.robot.spheres import Payload, CollisionSphere
 
 __version__ = "0.1.0"
 
@@ -34,7 +34,7 @@ __all__ = [
     "builtin_robots",
     "Robot",
     "Payload",
-    "Sphere",
+    "CollisionSphere",
     "CollisionCost",
     "CostDiagnostics",
     "__version__",

@@ -157,7 +157,7 @@ _TREE_URDF = """<?xml version="1.0"?>
 def tree_robot(tmp_path):
     path = tmp_path / "tree.urdf"
     path.write_text(_TREE_URDF)
-    spheres = [nudge.Sphere(link, (0.01 * i, -0.02, 0.03 * i), 0.02)
+    spheres = [nudge.CollisionSphere(link, (0.01 * i, -0.02, 0.03 * i), 0.02)
                for i, link in enumerate(["base", "a", "b", "c", "d", "e", "f", "tip"])]
     return nudge.load_robot(path, spheres=spheres, ee_link="f", locked_joints={"j_locked": 0.4}), path
 

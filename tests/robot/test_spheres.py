@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 import nudge
-from nudge.robot.spheres import Payload, Sphere, load_spheres, parse_spheres, save_spheres
+from nudge.robot.spheres import Payload, CollisionSphere, load_spheres, parse_spheres, save_spheres
 from tests.conftest import REFERENCE
 
 
@@ -18,14 +18,14 @@ def test_curobo_robot_config_loads_as_is():
 
 
 def test_save_load_roundtrip_and_layouts(tmp_path):
-    spheres = [Sphere("panda_link1", (0.0, -0.08, 0.0), 0.06), Sphere("panda_link1", (0.0, 0.0, -0.1), 0.06),
-               Sphere("panda_hand", (0.0, 0.02, 0.04), 0.03)]
+    spheres = [CollisionSphere("panda_link1", (0.0, -0.08, 0.0), 0.06), CollisionSphere("panda_link1", (0.0, 0.0, -0.1), 0.06),
+               CollisionSphere("panda_hand", (0.0, 0.02, 0.04), 0.03)]
     path = tmp_path / "s.yml"
     save_spheres(path, spheres, header="made in a test\nsecond line")
     assert path.read_text().startswith("# made in a test\n# second line\ncollision_spheres:")
     assert load_spheres(path) == spheres
     bare = {"panda_link1": [{"center": [0, 0, 0], "radius": 0.05}, {"center": [0, 0, 0], "radius": -1.0}]}
-    assert parse_spheres(bare) == [Sphere("panda_link1", (0.0, 0.0, 0.0), 0.05)]  # negative = unused slot
+    assert parse_spheres(bare) == [CollisionSphere("panda_link1", (0.0, 0.0, 0.0), 0.05)]  # negative = unused slot
 
 
 def test_malformed_sphere_files_raise(tmp_path):
@@ -34,7 +34,7 @@ def test_malformed_sphere_files_raise(tmp_path):
     with pytest.raises(ValueError, match=r"panda_link1.*center"):
         load_spheres(bad)
     with pytest.raises(ValueError, match="radius must be > 0"):
-        Sphere("a", (0, 0, 0), 0.0)
+        CollisionSphere("a", (0, 0, 0), 0.0)
     with pytest.raises(FileNotFoundError):
         load_spheres(tmp_path / "absent.yml")
 

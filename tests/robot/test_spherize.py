@@ -10,7 +10,7 @@ import pytest
 import trimesh
 import yaml
 
-from nudge.robot.spheres import Sphere, load_spheres
+from nudge.robot.spheres import CollisionSphere, load_spheres
 from nudge.robot.spherize import (
     FitConfig, evaluate_spheres, fit_spheres, load_mesh, spheres_by_link, summarize_reports,
 )
@@ -90,7 +90,7 @@ def test_fit_config_rejects_bad_values():
 
 def test_report_single_sphere_equal_to_icosphere():
     ico = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
-    r = evaluate_spheres(ico, [Sphere("s", (0.0, 0.0, 0.0), 0.05)], n_surface=2000, n_volume=20000)
+    r = evaluate_spheres(ico, [CollisionSphere("s", (0.0, 0.0, 0.0), 0.05)], n_surface=2000, n_volume=20000)
     assert r.coverage == 1.0 and r.max_gap == 0.0
     assert r.max_protrusion < 5e-4  # only the icosphere's flat faces lie inside the sphere
     assert r.over_inflation < 0.02
@@ -118,13 +118,13 @@ def test_report_empty_set_and_non_watertight_mesh():
     assert r.n_spheres == 0 and r.coverage == 0.0 and r.over_inflation == 0.0 and r.volume_coverage == 0.0
     open_box = box()
     open_box.update_faces(np.arange(len(open_box.faces)) != 0)  # drop one triangle
-    r = evaluate_spheres(open_box, [Sphere("b", (0, 0, 0), 0.03)], n_surface=500, n_volume=2000)
+    r = evaluate_spheres(open_box, [CollisionSphere("b", (0, 0, 0), 0.03)], n_surface=500, n_volume=2000)
     assert r.solid.startswith("convex hull")
 
 
 def test_summarize_weights_and_counts():
-    a = evaluate_spheres(box(), [Sphere("b", (0, 0, 0), 0.03)], link="a", n_surface=500, n_volume=3000)
-    b = evaluate_spheres(capsule(), [Sphere("c", (0, 0, 0), 0.04)], link="b", n_surface=500, n_volume=3000)
+    a = evaluate_spheres(box(), [CollisionSphere("b", (0, 0, 0), 0.03)], link="a", n_surface=500, n_volume=3000)
+    b = evaluate_spheres(capsule(), [CollisionSphere("c", (0, 0, 0), 0.04)], link="b", n_surface=500, n_volume=3000)
     t = summarize_reports([a, b])
     assert t.n_spheres == 2 and t.link == "total"
     w = np.array([a.surface_area, b.surface_area])

@@ -24,7 +24,7 @@ import torch
 from nudge.cost import CollisionCost
 from nudge.guidance import Guide
 from nudge.robot.model import Robot
-from nudge.robot.spheres import Sphere
+from nudge.robot.spheres import CollisionSphere
 
 __all__ = ["ProbeGuide", "probe_robot", "omniguide_style"]
 
@@ -41,8 +41,8 @@ def probe_robot(robot: Robot, eef_threshold: float = 0.2, wrist_threshold: float
     if not (eef_threshold > d_safe and wrist_threshold > d_safe):
         raise ValueError(f"thresholds ({eef_threshold}, {wrist_threshold}) must exceed d_safe={d_safe}")
     o, b, ee = wrist_offset, -wrist_back, robot.ee_link
-    probes = [Sphere(ee, (0.0, 0.0, 0.0), eef_threshold - d_safe)]
-    probes += [Sphere(ee, c, wrist_threshold - d_safe) for c in ((o, 0, b), (-o, 0, b), (0, o, b), (0, -o, b))]
+    probes = [CollisionSphere(ee, (0.0, 0.0, 0.0), eef_threshold - d_safe)]
+    probes += [CollisionSphere(ee, c, wrist_threshold - d_safe) for c in ((o, 0, b), (-o, 0, b), (0, o, b), (0, -o, b))]
     return robot.with_spheres(probes)
 
 

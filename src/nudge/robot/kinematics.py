@@ -38,7 +38,7 @@ import torch
 
 from nudge._consts import EAGER_DTYPES, build_constants
 from .description import KinematicTree
-from .spheres import Sphere
+from .spheres import CollisionSphere
 
 _CPU = torch.device("cpu")
 
@@ -92,7 +92,7 @@ class Kinematics:
         ValueError: a sphere names a link the tree does not have.
     """
 
-    def __init__(self, tree: KinematicTree, spheres: list[Sphere]):
+    def __init__(self, tree: KinematicTree, spheres: list[CollisionSphere]):
         self.tree = tree
         link_index = {n: i for i, n in enumerate(tree.link_names)}
         missing = sorted({s.link for s in spheres if s.link not in link_index})

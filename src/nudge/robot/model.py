@@ -18,7 +18,7 @@ import yaml
 from .._checks import check_tensor
 from .description import JointInfo, KinematicTree, parse_urdf
 from .kinematics import Kinematics, SphereCentersFunction
-from .spheres import Payload, Sphere, load_spheres, save_spheres
+from .spheres import Payload, CollisionSphere, load_spheres, save_spheres
 
 __all__ = ["Robot", "load_robot", "builtin_robots"]
 
@@ -44,13 +44,13 @@ class Robot:
     def __init__(
         self,
         tree: KinematicTree,
-        spheres: Sequence[Sphere] = (),
+        spheres: Sequence[CollisionSphere] = (),
         ee_link: str | None = None,
         subsets: dict[str, list[str]] | None = None,
         source: str | None = None,
     ):
         self.tree = tree
-        self.spheres: tuple[Sphere, ...] = tuple(spheres)
+        self.spheres: tuple[CollisionSphere, ...] = tuple(spheres)
         self.subsets = dict(subsets or {})
         self.source = source
         ee = ee_link or tree.link_names[-1]
@@ -188,7 +188,7 @@ class Robot:
         return self.kinematics.pullback(T, p, grad_centers)
 
     # ----------------------------------------------------------------- variants
-    def sphere_subset(self, name: str) -> list[Sphere]:
+    def sphere_subset(self, name: str) -> list[CollisionSphere]:
         """Spheres of the named subset (links listed in :attr:`subsets`)."""
         if name not in self.subsets:
             raise ValueError(f"unknown sphere subset {name!r} for {self.name!r}; "
@@ -196,7 +196,7 @@ class Robot:
         links = set(self.subsets[name])
         return [s for s in self.spheres if s.link in links]
 
-    def with_spheres(self, spheres: str | Path | Iterable[Sphere]) -> "Robot":
+    def with_spheres(self, spheres: str | Path | Iterable[CollisionSphere]) -> "Robot":
         """A robot with another sphere set: a subset name, a YAML path, or spheres."""
         if isinstance(spheres, str) and spheres in self.subsets:
             new = self.sphere_subset(spheres)
@@ -235,7 +235,7 @@ def _builtin_dir(name: str) -> Path:
 
 def load_robot(
     name_or_urdf: str | Path,
-    spheres: str | Path | Iterable[Sphere] | None = None,
+    spheres: str | Path | Iterable[CollisionSphere] | None = None,
     ee_link: str | None = None,
     locked_joints: dict[str, float] | None = None,
     payload: Payload | None = None,
@@ -246,7 +246,7 @@ def load_robot(
         name_or_urdf: built-in name (see :func:`builtin_robots`) or a URDF path.
         spheres: ``None`` (built-in default set; no spheres for a bare URDF), a
             subset name of a built-in robot (``"arm"``), a cuRobo-style YAML path,
-            or a list of :class:`Sphere`.
+            or a list of :class:`CollisionSphere`.
         ee_link: end-effector link (default: the built-in's TCP, else the last link).
         locked_joints: ``{joint: value}`` held fixed and removed from ``q``
             (default for built-ins: their ``robot.yml``, e.g. the Panda's fingers open).

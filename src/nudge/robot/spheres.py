@@ -22,11 +22,11 @@ from typing import Iterable, Mapping, Sequence
 
 import yaml
 
-__all__ = ["Sphere", "Payload", "load_spheres", "save_spheres", "parse_spheres", "spheres_to_dict"]
+__all__ = ["CollisionSphere", "Payload", "load_spheres", "save_spheres", "parse_spheres", "spheres_to_dict"]
 
 
 @dataclass(frozen=True)
-class Sphere:
+class CollisionSphere:
     """One collision sphere in the frame of ``link``.
 
     Attributes:
@@ -71,17 +71,17 @@ class Payload:
         if self.spheres is None and not self.radius > 0:
             raise ValueError(f"payload radius must be > 0, got {self.radius!r}")
 
-    def to_spheres(self) -> list[Sphere]:
+    def to_spheres(self) -> list[CollisionSphere]:
         """The payload as spheres on ``self.link``."""
         parts = self.spheres if self.spheres is not None else (((0.0, 0.0, 0.0), self.radius),)
         out = []
         for c, r in parts:
             center = tuple(float(o + x) for o, x in zip(self.offset, c))
-            out.append(Sphere(self.link, center, float(r)))  # type: ignore[arg-type]
+            out.append(CollisionSphere(self.link, center, float(r)))  # type: ignore[arg-type]
         return out
 
 
-def parse_spheres(data: Mapping) -> list[Sphere]:
+def parse_spheres(data: Mapping) -> list[CollisionSphere]:
     """Spheres from a parsed YAML mapping (any of the accepted layouts, see module doc)."""
     if not isinstance(data, Mapping):
         raise ValueError(f"sphere data must be a mapping, got {type(data).__name__}")
@@ -91,7 +91,7 @@ def parse_spheres(data: Mapping) -> list[Sphere]:
         data = data["collision_spheres"]
     if not isinstance(data, Mapping):
         raise ValueError("collision_spheres must map link names to lists of spheres")
-    out: list[Sphere] = []
+    out: list[CollisionSphere] = []
     for link, items in data.items():
         if not isinstance(items, Sequence) or isinstance(items, str):
             raise ValueError(f"collision_spheres[{link!r}] must be a list of {{center, radius}}, got {items!r}")
@@ -105,11 +105,11 @@ def parse_spheres(data: Mapping) -> list[Sphere]:
                 ) from exc
             if radius < 0:  # cuRobo's placeholder for an unused slot
                 continue
-            out.append(Sphere(str(link), center, radius))  # type: ignore[arg-type]
+            out.append(CollisionSphere(str(link), center, radius))  # type: ignore[arg-type]
     return out
 
 
-def load_spheres(path: str | Path) -> list[Sphere]:
+def load_spheres(path: str | Path) -> list[CollisionSphere]:
     """Load spheres from a cuRobo-style YAML file (see module doc)."""
     path = Path(path)
     if not path.is_file():
@@ -122,7 +122,7 @@ def load_spheres(path: str | Path) -> list[Sphere]:
         raise ValueError(f"{path}: {exc}") from exc
 
 
-def spheres_to_dict(spheres: Iterable[Sphere]) -> dict[str, list[dict]]:
+def spheres_to_dict(spheres: Iterable[CollisionSphere]) -> dict[str, list[dict]]:
     """``{link: [{center, radius}, ...]}`` in first-seen link order."""
     out: dict[str, list[dict]] = {}
     for s in spheres:
@@ -132,7 +132,7 @@ def spheres_to_dict(spheres: Iterable[Sphere]) -> dict[str, list[dict]]:
     return out
 
 
-def save_spheres(path: str | Path, spheres: Iterable[Sphere], header: str | None = None) -> None:
+def save_spheres(path: str | Path, spheres: Iterable[CollisionSphere], header: str | None = None) -> None:
     """Write spheres as a cuRobo-compatible ``collision_spheres:`` YAML file.
 
     ``header`` is written as leading ``#`` comment lines (provenance).

@@ -33,7 +33,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 import trimesh
 
-from .spheres import Sphere
+from .spheres import CollisionSphere
 
 __all__ = [
     "FitConfig", "SphereFitReport", "SphereFit", "load_mesh", "fit_spheres",
@@ -123,7 +123,7 @@ class SphereFitReport:
 class SphereFit:
     """Result of :func:`fit_spheres`: spheres in the link frame and their report."""
 
-    spheres: tuple[Sphere, ...]
+    spheres: tuple[CollisionSphere, ...]
     report: SphereFitReport
 
 
@@ -201,7 +201,7 @@ def _gap(points: np.ndarray, centers: np.ndarray, radii: np.ndarray, chunk: int 
 
 def evaluate_spheres(
     mesh: trimesh.Trimesh | str | Path,
-    spheres: Sequence[Sphere] | tuple[np.ndarray, np.ndarray],
+    spheres: Sequence[CollisionSphere] | tuple[np.ndarray, np.ndarray],
     *,
     link: str = "",
     transform: np.ndarray | None = None,
@@ -215,7 +215,7 @@ def evaluate_spheres(
 
     Args:
         mesh: a ``trimesh.Trimesh`` (used as given) or a path for :func:`load_mesh`.
-        spheres: ``Sphere`` objects (all are used, whatever their ``link``) or a pair
+        spheres: ``CollisionSphere`` objects (all are used, whatever their ``link``) or a pair
             ``(centers [K, 3], radii [K])``.
         link: label for the report.
         transform: ``T_link_mesh`` [4, 4] applied when ``mesh`` is a path.
@@ -433,7 +433,7 @@ def fit_spheres(
         cover = np.concatenate([cover, _cover_matrix(pts, new_c, new_r, config.coverage_tol)])
         chosen = _select(cover, config, chosen)
     order = sorted(chosen, key=lambda i: (-radii[i], tuple(centers[i])))
-    spheres = tuple(Sphere(link, tuple(float(v) for v in centers[i]), float(radii[i])) for i in order)
+    spheres = tuple(CollisionSphere(link, tuple(float(v) for v in centers[i]), float(radii[i])) for i in order)
     report = evaluate_spheres(
         mesh, spheres, link=link, coverage_tol=config.coverage_tol, n_surface=config.n_surface,
         n_volume=config.n_volume, seed=config.seed + 1,
@@ -441,9 +441,9 @@ def fit_spheres(
     return SphereFit(spheres=spheres, report=report)
 
 
-def spheres_by_link(spheres: Iterable[Sphere]) -> Mapping[str, list[Sphere]]:
+def spheres_by_link(spheres: Iterable[CollisionSphere]) -> Mapping[str, list[CollisionSphere]]:
     """Group spheres by link name (first-seen order)."""
-    out: dict[str, list[Sphere]] = {}
+    out: dict[str, list[CollisionSphere]] = {}
     for s in spheres:
         out.setdefault(s.link, []).append(s)
     return out

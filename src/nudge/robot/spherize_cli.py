@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-from .spheres import Sphere, save_spheres
+from .spheres import CollisionSphere, save_spheres
 from .spherize import FitConfig, SphereFitReport, fit_spheres, load_mesh, prepare_mesh, summarize_reports
 
 __all__ = [
@@ -180,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
             meshes = {name: load_mesh(args.mesh, parse_transform(args.transform))}
     except (ValueError, FileNotFoundError) as exc:
         raise SystemExit(f"spherize: {exc}") from exc
-    spheres: list[Sphere] = []
+    spheres: list[CollisionSphere] = []
     reports: list[SphereFitReport] = []
     for name in tqdm(list(meshes), desc="spherize", unit="link", file=sys.stderr):
         fit = fit_spheres(meshes[name], name, config)
