@@ -1,4 +1,10 @@
-"""The hinge-squared collision cost: values, analytic gradients, diagnostics, bad input."""
+"""The hinge-squared collision cost: values, analytic gradients, diagnostics, bad input.
+
+References are independent of the code under test (``tests/_reference.py``): sphere
+centres from a torch float64 URDF chain (checked against MuJoCo), distances from the
+closed-form sphere / box formulas, gradients from ``torch.autograd`` through that chain
+and checked in turn against float64 central differences.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +13,13 @@ import torch
 
 import nudge
 from nudge.world import Box, Sphere, Union
+from tests._reference import ReferenceRobot, box_sdf, fd_per_step, hinge_cost_per_step, sphere_sdf
 from tests.conftest import cuda
+
+# Obstacles placed where a Panda near its ready pose reaches.
+BOX = dict(center=(0.45, 0.05, 0.45), half_extents=(0.05, 0.06, 0.04))
+BALL = dict(center=(0.3, -0.25, 0.6), radius=0.08)
+READY = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78)
 
 
 @pytest.fixture(scope="module")
@@ -16,36 +28,77 @@ def robot():
 
 
 @pytest.fixture(scope="module")
+def ref():
+    return ReferenceRobot.builtin("panda")
+
+
+@pytest.fixture(scope="module")
 def world():
-    # Obstacles placed where a Panda near its ready pose reaches.
-    return Union([Box(center=(0.45, 0.05, 0.45), half_extents=(0.05, 0.06, 0.04)),
-                  Sphere(center=(0.3, -0.25, 0.6), radius=0.08)])
+    return Union([Box(**BOX), Sphere(**BALL)])
 
 
-def _near_obstacles(robot, gen, n=6):
+def _ref_sdf(p):
+    """The fixture world in closed form: the min of the box and the ball."""
+    return torch.minimum(box_sdf(p, BOX["center"], BOX["half_extents"]),
+                         sphere_sdf(p, BALL["center"], BALL["radius"]))
+
+
+def _near_obstacles(gen, n=6):
     """Trajectories around the ready pose that touch the obstacles."""
-    ready = torch.tensor([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78], dtype=torch.float64)
-    return ready + 0.35 * torch.randn(n, 16, 7, generator=gen, dtype=torch.float64)
+    return torch.tensor(READY, dtype=torch.float64) + 0.35 * torch.randn(n, 16, 7, generator=gen, dtype=torch.float64)
 
 
-def _reference_cost(robot, world, d_safe, q):
-    """Direct evaluation of SPEC section 3 from sphere centres (no shared code path)."""
-    p = robot.sphere_centers(q)
-    dist, _ = world.distance(p)
-    return torch.clamp(d_safe - dist + robot.sphere_radii, min=0).pow(2).sum((-1, -2))
+def _ref_step_cost(ref, sdf, d_safe):
+    """Reference per-configuration cost ``q [..., 7] -> [...]`` (SPEC section 3)."""
+    return lambda q: hinge_cost_per_step(ref.sphere_centers(q), ref.sphere_radii, sdf, d_safe)
 
 
-def test_value_matches_direct_formula(robot, world, gen):
-    q = _near_obstacles(robot, gen)
+def _ref_value_and_grad(ref, sdf, d_safe, q):
+    """Reference trajectory cost ``[...]`` and its autograd gradient ``[..., H, 7]``."""
+    x = q.detach().clone().requires_grad_(True)
+    value = _ref_step_cost(ref, sdf, d_safe)(x).sum(-1)
+    (grad,) = torch.autograd.grad(value.sum(), x)
+    return value.detach(), grad
+
+
+def test_reference_matches_the_package_conventions(robot, ref):
+    """Same joint order, same spheres in the same order: per-sphere comparisons are valid."""
+    assert robot.joint_names == ref.joint_names
+    assert robot.sphere_links == ref.sphere_links
+    torch.testing.assert_close(robot.sphere_radii.double(), ref.sphere_radii, rtol=0, atol=0)
+
+
+def test_reference_gradient_matches_its_finite_differences(ref, gen):
+    """The autograd gradient of the reference is itself right (float64 central differences)."""
+    q = _near_obstacles(gen, n=3)
+    f = _ref_step_cost(ref, _ref_sdf, 0.03)
+    value, grad = _ref_value_and_grad(ref, _ref_sdf, 0.03, q)
+    assert (value > 0).all()
+    fd = fd_per_step(f, q)  # each step's cost depends on that step only
+    assert float((grad - fd).norm() / fd.norm()) < 1e-7
+
+
+def test_value_matches_independent_reference(robot, ref, world, gen):
+    q = _near_obstacles(gen)
     cost = nudge.CollisionCost(robot, world, d_safe=0.03)
     value, grad = cost(q)
     assert value.shape == (6,) and grad.shape == q.shape
-    torch.testing.assert_close(value, _reference_cost(robot, world, 0.03, q))
+    ref_value, _ = _ref_value_and_grad(ref, _ref_sdf, 0.03, q)
+    torch.testing.assert_close(value, ref_value, rtol=1e-10, atol=1e-12)
     assert (value > 0).sum() >= 3, "fixture should put most trajectories in contact"
 
 
-def test_gradient_matches_central_differences(robot, world, gen):
-    q = _near_obstacles(robot, gen)
+def test_gradient_matches_independent_reference(robot, ref, world, gen):
+    q = _near_obstacles(gen)
+    _, grad = nudge.CollisionCost(robot, world, d_safe=0.03)(q)
+    _, ref_grad = _ref_value_and_grad(ref, _ref_sdf, 0.03, q)
+    assert ref_grad.abs().max() > 0.1
+    torch.testing.assert_close(grad, ref_grad, rtol=1e-8, atol=1e-10)
+
+
+def test_gradient_matches_central_differences_of_the_value(robot, world, gen):
+    """The analytic gradient against central differences of the package's own value."""
+    q = _near_obstacles(gen)
     cost = nudge.CollisionCost(robot, world, d_safe=0.03)
     _, grad = cost(q)
     eps = 1e-6
@@ -59,89 +112,120 @@ def test_gradient_matches_central_differences(robot, world, gen):
     assert err < 1e-5, err
 
 
-def test_autograd_value_equals_analytic_gradient(robot, world, gen):
-    q = _near_obstacles(robot, gen).requires_grad_(True)
+def test_autograd_through_value_matches_reference_autograd(robot, ref, world, gen):
+    """``cost.value`` under autograd against autograd through the pure-torch reference.
+
+    The package's backward returns its saved analytic gradient, so comparing it with
+    ``cost(q)[1]`` would be circular; the reference has no custom Function anywhere.
+    """
+    q = _near_obstacles(gen).requires_grad_(True)
+    w = torch.arange(1.0, 7.0, dtype=torch.float64)
     cost = nudge.CollisionCost(robot, world, d_safe=0.03)
-    (cost.value(q) * torch.arange(1.0, 7.0, dtype=torch.float64)).sum().backward()
-    _, grad = cost(q.detach())
-    torch.testing.assert_close(q.grad, grad * torch.arange(1.0, 7.0, dtype=torch.float64)[:, None, None])
+    (cost.value(q) * w).sum().backward()
+    x = q.detach().clone().requires_grad_(True)
+    (_ref_step_cost(ref, _ref_sdf, 0.03)(x).sum(-1) * w).sum().backward()
+    assert x.grad.abs().max() > 0.1
+    torch.testing.assert_close(q.grad, x.grad, rtol=1e-8, atol=1e-10)
 
 
 def test_empty_world_gives_exact_zeros(robot, gen):
-    q = _near_obstacles(robot, gen)
+    q = _near_obstacles(gen)
     value, grad = nudge.CollisionCost(robot, Union([]), d_safe=0.05)(q)
     assert torch.equal(value, torch.zeros(6, dtype=torch.float64))
     assert torch.equal(grad, torch.zeros_like(q))
 
 
-def test_exactly_at_hinge_is_zero_and_deep_penetration_is_finite(robot):
-    q = torch.tensor([[0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78]], dtype=torch.float64)
-    p = robot.sphere_centers(q)[0]
-    s = int(torch.argmax(p[:, 2] + robot.sphere_radii))  # the sphere reaching highest
-    r = float(robot.sphere_radii[s])
+def test_exactly_at_hinge_is_zero_and_deep_penetration_matches_reference(robot, ref):
+    q = torch.tensor([READY], dtype=torch.float64)
+    p = ref.sphere_centers(q)[0]
+    s = int(torch.argmax(p[:, 2] + ref.sphere_radii))  # the sphere reaching highest
+    r = float(ref.sphere_radii[s])
     d_safe = 0.02
-    # A half-space floor d_safe + r below that sphere's centre: the hinge is exactly 0 there.
+    # A box whose bottom face is d_safe + r above that sphere's centre: its hinge is exactly
+    # 0 there and every other sphere is farther away.
     top = Box(center=(float(p[s, 0]), float(p[s, 1]), float(p[s, 2]) + r + d_safe + 0.5),
               half_extents=(0.5, 0.5, 0.5))
     value, grad = nudge.CollisionCost(robot, top, d_safe=d_safe)(q[None])
     assert float(value) == pytest.approx(0.0, abs=1e-20)
-    assert torch.isfinite(grad).all() and float(grad.abs().max()) < 1e-8
-    # Deep penetration: a box swallowing the whole arm.
-    deep = Box(center=(0.2, 0.0, 0.5), half_extents=(0.8, 0.8, 0.8))
-    value, grad = nudge.CollisionCost(robot, deep, d_safe=d_safe)(q[None])
-    assert torch.isfinite(value).all() and torch.isfinite(grad).all() and float(value) > 1.0
+    assert float(grad.abs().max()) < 1e-8
+    # Just below the hinge the same sphere alone pays (delta)^2 and pulls down.
+    delta = 1e-3
+    lower = Box(center=(float(p[s, 0]), float(p[s, 1]), float(p[s, 2]) + r + d_safe + 0.5 - delta),
+                half_extents=(0.5, 0.5, 0.5))
+    value = nudge.CollisionCost(robot, lower, d_safe=d_safe)(q[None])[0]
+    assert float(value) == pytest.approx(delta**2, rel=1e-9)
+    # Deep penetration: a box swallowing the whole arm, against the closed form.
+    deep = dict(center=(0.2, 0.0, 0.5), half_extents=(0.8, 0.8, 0.8))
+    value, grad = nudge.CollisionCost(robot, Box(**deep), d_safe=d_safe)(q[None])
+    ref_value, ref_grad = _ref_value_and_grad(ref, lambda x: box_sdf(x, **deep), d_safe, q[None])
+    assert float(value) > 1.0
+    torch.testing.assert_close(value, ref_value, rtol=1e-10, atol=0)
+    torch.testing.assert_close(grad, ref_grad, rtol=1e-8, atol=1e-10)
 
 
-def test_substeps_interpolate_and_their_gradient_is_exact(robot, world, gen):
-    q = _near_obstacles(robot, gen, n=2)[:, :4]
+def _dense(q, q0, substeps):
+    """The trajectory with ``substeps`` linear samples inserted before each waypoint."""
+    s = torch.arange(substeps + 1, dtype=q.dtype) / (substeps + 1)
+    full = torch.cat([q0[:, None], q], dim=1)
+    seg = [full[:, i, None] * (1 - s[:, None]) + full[:, i + 1, None] * s[:, None] for i in range(q.shape[1])]
+    return torch.cat(seg + [full[:, -1:]], dim=1)
+
+
+def test_substeps_match_the_reference_on_the_densified_path(robot, ref, world, gen):
+    q = _near_obstacles(gen, n=2)[:, :4]
     q0 = q[:, 0] - 0.1
     plain = nudge.CollisionCost(robot, world, d_safe=0.03)
     swept = nudge.CollisionCost(robot, world, d_safe=0.03, substeps=3)
     # substeps >= 0 only adds configurations, so the cost can only grow.
     assert (swept(q)[0] >= plain(q)[0] - 1e-12).all()
-    # Reference: the dense trajectory evaluated by the plain cost.
-    s = torch.arange(4, dtype=torch.float64) / 4
-    full = torch.cat([q0[:, None], q], dim=1)
-    dense = [full[:, i, None] * (1 - s[:, None]) + full[:, i + 1, None] * s[:, None] for i in range(4)]
-    dense = torch.cat(dense + [full[:, -1:]], dim=1)
-    torch.testing.assert_close(swept(q, q_start=q0)[0], plain(dense)[0])
-    eps = 1e-6
-    _, grad = swept(q, q_start=q0)
-    for h, k in [(0, 1), (2, 3), (3, 6)]:
-        dq = torch.zeros_like(q)
-        dq[:, h, k] = eps
-        fd = (swept(q + dq, q_start=q0)[0] - swept(q - dq, q_start=q0)[0]) / (2 * eps)
-        torch.testing.assert_close(grad[:, h, k], fd, atol=1e-7, rtol=1e-5)
+    value, grad = swept(q, q_start=q0)
+    # Reference: the densified trajectory (q_start, 3 samples, q_1, ..., q_H) through the
+    # reference cost; autograd through the interpolation gives dC/dq (q_start held fixed).
+    x = q.clone().requires_grad_(True)
+    ref_value = _ref_step_cost(ref, _ref_sdf, 0.03)(_dense(x, q0, 3)).sum(-1)
+    (ref_grad,) = torch.autograd.grad(ref_value.sum(), x)
+    assert _dense(q, q0, 3).shape[1] == 1 + 4 * 4
+    assert float(value.min()) > 0 and float(ref_grad.abs().max()) > 0.1
+    torch.testing.assert_close(value, ref_value.detach(), rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(grad, ref_grad, rtol=1e-8, atol=1e-10)
 
 
-def test_diagnostics_report_min_clearance_and_violating_links(robot, world, gen):
-    q = _near_obstacles(robot, gen)
+def test_diagnostics_report_min_clearance_and_violating_links(robot, ref, world, gen):
+    q = _near_obstacles(gen)
     cost = nudge.CollisionCost(robot, world, d_safe=0.03)
     diag = cost.diagnostics(q)
-    p = robot.sphere_centers(q)
-    ref_clear = world.distance(p)[0] - robot.sphere_radii
-    torch.testing.assert_close(diag.clearance, ref_clear)
-    torch.testing.assert_close(diag.min_clearance, ref_clear.min(-1).values)
-    links = diag.violating_links()
-    assert links and set(links) <= set(robot.link_names)
-    assert all(diag.sphere_links[i] in links for i in diag.violating_spheres())
+    ref_clear = _ref_sdf(ref.sphere_centers(q)) - ref.sphere_radii
+    torch.testing.assert_close(diag.clearance, ref_clear, rtol=0, atol=1e-12)
+    torch.testing.assert_close(diag.min_clearance, ref_clear.min(-1).values, rtol=0, atol=1e-12)
+    # Violating spheres: clearance below d_safe, named by the links the sphere file gives.
+    violating = ref_clear < 0.03
+    assert torch.equal(diag.violating, violating)
+    ref_links = {ref.sphere_links[j] for j in violating.nonzero()[:, -1].tolist()}
+    assert set(diag.violating_links()) == ref_links and ref_links
+    assert set(diag.violating_spheres()) == set(violating.nonzero()[:, -1].tolist())
     # A step is free of violations exactly when its minimum clearance reaches d_safe.
     assert torch.equal(diag.violating.any(-1), diag.min_clearance < 0.03)
 
 
-def test_payload_adds_cost_at_the_hand(robot):
-    q = torch.tensor([[[0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78]]], dtype=torch.float64)
-    held = robot.with_payload(nudge.Payload(link="panda_hand", offset=(0.0, 0.0, 0.17), radius=0.07))
-    tcp = robot.ee_pose(q[0, 0])[:3, 3]
-    obstacle = Sphere(center=tuple((tcp + torch.tensor([0.0, 0.0, -0.16])).tolist()), radius=0.05)
+def test_payload_adds_its_own_hinge_term(robot, ref):
+    q = torch.tensor([[READY]], dtype=torch.float64)
+    offset = torch.tensor([0.0, 0.0, 0.17], dtype=torch.float64)
+    held = robot.with_payload(nudge.Payload(link="panda_hand", offset=tuple(offset.tolist()), radius=0.07))
+    T_hand = ref.forward_kinematics(q[0, 0])["panda_hand"]
+    payload = T_hand[:3, :3] @ offset + T_hand[:3, 3]
+    ball = payload + torch.tensor([0.0, 0.0, -0.1], dtype=torch.float64)  # 0.1 m from the payload centre
+    obstacle = Sphere(center=tuple(ball.tolist()), radius=0.05)
     bare = nudge.CollisionCost(robot, obstacle, d_safe=0.0)(q)[0]
     loaded = nudge.CollisionCost(held, obstacle, d_safe=0.0)(q)[0]
     assert held.n_spheres == robot.n_spheres + 1
-    assert float(loaded) > float(bare)
+    # The payload sphere's own term: [0 - (0.1 - 0.05) + 0.07]_+^2 = 0.02^2.
+    torch.testing.assert_close(loaded - bare, torch.tensor([0.02**2], dtype=torch.float64), rtol=1e-9, atol=0)
+    ref_bare, _ = _ref_value_and_grad(ref, lambda x: sphere_sdf(x, ball, 0.05), 0.0, q)
+    torch.testing.assert_close(bare, ref_bare, rtol=1e-10, atol=1e-14)
 
 
 def test_float32_inference_mode(robot, world, gen):
-    q = _near_obstacles(robot, gen)
+    q = _near_obstacles(gen)
     cost = nudge.CollisionCost(robot, world, d_safe=0.03)
     with torch.inference_mode():
         v32, g32 = cost(q.float())
@@ -153,7 +237,7 @@ def test_float32_inference_mode(robot, world, gen):
 
 @cuda
 def test_cuda_matches_cpu(robot, world, gen):
-    q = _near_obstacles(robot, gen)
+    q = _near_obstacles(gen)
     cost = nudge.CollisionCost(robot, world, d_safe=0.03)
     v, g = cost(q.cuda())
     v_ref, g_ref = cost(q)

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
+
 import numpy as np
 import pytest
 import torch
+import yaml
 
 import nudge
 from nudge.robot.description import parse_urdf
+from tests._reference import ASSETS, ReferenceChain, ReferenceRobot
 from tests.conftest import REFERENCE, cuda, random_q
 
 mujoco = pytest.importorskip("mujoco")
@@ -15,24 +19,29 @@ mujoco = pytest.importorskip("mujoco")
 BUILTIN = nudge.builtin_robots()
 
 
-def _mujoco_fk(robot, q: np.ndarray) -> dict[str, np.ndarray]:
-    """Link poses from MuJoCo compiling the same URDF (fixed links kept as bodies)."""
-    folder = nudge.robot.model._builtin_dir(robot.source)
-    text = (folder / f"{robot.source}.urdf").read_text()
-    text = text.replace(f'<robot name="{robot.name}">',
-                        f'<robot name="{robot.name}"><mujoco><compiler fusestatic="false" '
-                        f'discardvisual="false"/></mujoco>', 1)
+def _mujoco_fk(name: str, joint_names: list[str], q: np.ndarray) -> dict[str, np.ndarray]:
+    """Link poses from MuJoCo compiling built-in robot ``name``'s URDF (fixed links kept).
+
+    ``q [B, n]`` follows ``joint_names``; locked joints take the values in the robot's
+    ``robot.yml`` and mimic joints are set from their master by their URDF ``<mimic>``.
+    """
+    cfg = yaml.safe_load((ASSETS / name / "robot.yml").read_text())
+    locked = cfg.get("locked_joints") or {}
+    text = (ASSETS / name / cfg["urdf"]).read_text()
+    i = text.index(">", text.index("<robot")) + 1
+    text = text[:i] + '<mujoco><compiler fusestatic="false" discardvisual="false"/></mujoco>' + text[i:]
     model = mujoco.MjModel.from_xml_string(text)
     data = mujoco.MjData(model)
+    mimic = {j.get("name"): (j.find("mimic").get("joint"), float(j.find("mimic").get("multiplier", 1)),
+                             float(j.find("mimic").get("offset", 0)))
+             for j in ET.fromstring(text).iter("joint") if j.find("mimic") is not None}
     out = []
     for qi in q:
+        value = dict(zip(joint_names, qi.tolist())) | {k: float(v) for k, v in locked.items()}
+        for name_, (master, mult, off) in mimic.items():
+            value[name_] = mult * value[master] + off
         for j in range(model.njnt):
-            name = model.joint(j).name
-            if name in robot.joint_names:
-                val = qi[robot.joint_names.index(name)]
-            else:  # locked joints and their mimics
-                val = robot.tree.locked[name]
-            data.qpos[model.jnt_qposadr[j]] = val
+            data.qpos[model.jnt_qposadr[j]] = value[model.joint(j).name]
         mujoco.mj_kinematics(model, data)
         poses = {}
         for b in range(1, model.nbody):
@@ -44,21 +53,49 @@ def _mujoco_fk(robot, q: np.ndarray) -> dict[str, np.ndarray]:
     return {k: np.stack([o[k] for o in out]) for k in out[0]}
 
 
+def _compare_to_mujoco(poses: dict[str, np.ndarray], name: str, joint_names, q, base_link: str, links):
+    ref = _mujoco_fk(name, joint_names, q)
+    base = ref[base_link] if base_link in ref else np.eye(4)
+    assert set(links) - {base_link} <= set(ref), "MuJoCo dropped a link"
+    for link in links:
+        if link == base_link:
+            continue
+        T_ref = np.linalg.inv(base) @ ref[link]
+        T = poses[link]
+        np.testing.assert_allclose(T[:, :3, 3], T_ref[:, :3, 3], atol=1e-5, err_msg=link)
+        np.testing.assert_allclose(T[:, :3, :3], T_ref[:, :3, :3], atol=1e-5, err_msg=link)
+
+
 @pytest.mark.parametrize("name", BUILTIN)
 def test_fk_matches_mujoco(name, gen):
     robot = nudge.load_robot(name)
     q = random_q(robot, 128, gen)
-    ours = robot.forward_kinematics(q)
-    ref = _mujoco_fk(robot, q.numpy())
-    base = ref[robot.base_link] if robot.base_link in ref else np.eye(4)
-    assert set(robot.link_names) - {robot.base_link} <= set(ref), "MuJoCo dropped a link"
+    ours = {k: v.numpy() for k, v in robot.forward_kinematics(q).items()}
+    _compare_to_mujoco(ours, name, robot.joint_names, q.numpy(), robot.base_link, robot.link_names)
+
+
+@pytest.mark.parametrize("name", BUILTIN)
+def test_reference_chain_matches_mujoco(name, gen):
+    """The tests' own torch chain (tests/_reference.py) is right: it owes nothing to nudge."""
+    ref = ReferenceRobot.builtin(name)
+    q = 3.0 * torch.rand(64, len(ref.joint_names), generator=gen, dtype=torch.float64) - 1.5
+    poses = {k: v.numpy() for k, v in ref.forward_kinematics(q).items()}
+    _compare_to_mujoco(poses, name, ref.joint_names, q.numpy(), ref.chain.root, ref.chain.link_names)
+
+
+@pytest.mark.parametrize("name", BUILTIN)
+def test_sphere_centers_match_the_reference_chain(name, gen):
+    """Sphere centres (and their order) against the reference chain and the sphere file."""
+    robot = nudge.load_robot(name)
+    ref = ReferenceRobot.builtin(name)
+    assert robot.joint_names == ref.joint_names and robot.base_link == ref.chain.root
+    assert robot.sphere_links == ref.sphere_links
+    torch.testing.assert_close(robot.sphere_radii.double(), ref.sphere_radii, rtol=0, atol=0)
+    q = random_q(robot, 64, gen)
+    torch.testing.assert_close(robot.sphere_centers(q), ref.sphere_centers(q), rtol=0, atol=1e-12)
+    ours, theirs = robot.forward_kinematics(q), ref.forward_kinematics(q)
     for link in robot.link_names:
-        if link == robot.base_link:
-            continue
-        T_ref = np.linalg.inv(base) @ ref[link]
-        T = ours[link].numpy()
-        np.testing.assert_allclose(T[:, :3, 3], T_ref[:, :3, 3], atol=1e-5, err_msg=link)
-        np.testing.assert_allclose(T[:, :3, :3], T_ref[:, :3, :3], atol=1e-5, err_msg=link)
+        torch.testing.assert_close(ours[link], theirs[link], rtol=0, atol=1e-12, msg=link)
 
 
 @pytest.mark.skipif(not (REFERENCE / "franka_panda.urdf").is_file(), reason="shared reference absent")
@@ -122,12 +159,22 @@ def test_ee_jacobian_matches_finite_differences(name, gen):
     assert _rel(J[:, 3:], J_ang) < 1e-5
 
 
-def test_autograd_path_equals_analytic(gen):
+def test_autograd_path_matches_reference_autograd(gen):
+    """Autograd through ``sphere_centers`` against autograd through the reference chain.
+
+    The package's backward is its analytic pull-back, so it is compared with plain torch
+    autograd through an independent FK (no custom Function), and with gradcheck's
+    finite differences.
+    """
     robot = nudge.load_robot("panda")
+    ref = ReferenceRobot.builtin("panda")
     q = random_q(robot, 5, gen).requires_grad_(True)
     g = torch.randn(5, robot.n_spheres, 3, generator=gen, dtype=torch.float64)
     (robot.sphere_centers(q) * g).sum().backward()
-    torch.testing.assert_close(q.grad, robot.pullback(q.detach(), g), rtol=0, atol=0)
+    x = q.detach().clone().requires_grad_(True)
+    (ref.sphere_centers(x) * g).sum().backward()
+    torch.testing.assert_close(q.grad, x.grad, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(robot.pullback(q.detach(), g), x.grad, rtol=1e-10, atol=1e-12)
     torch.autograd.gradcheck(lambda x: robot.sphere_centers(x), (q.detach()[:2].requires_grad_(True),))
 
 
@@ -179,14 +226,29 @@ def test_generic_tree_fk_matches_yourdfpy(tree_robot, gen):
                                        atol=1e-9, err_msg=link)
 
 
-def test_generic_tree_gradients(tree_robot, gen):
-    robot, _ = tree_robot
+def test_generic_tree_spheres_and_gradients_match_reference(tree_robot, gen):
+    robot, path = tree_robot
+    chain = ReferenceChain(path, locked={"j_locked": 0.4})
+    assert robot.joint_names == chain.joint_names
     q = random_q(robot, 6, gen)
+
+    def ref_centers(x):
+        poses = chain.forward_kinematics(x)
+        cs = torch.tensor([0.01, -0.02, 0.03], dtype=torch.float64)
+        return torch.stack([poses[link][..., :3, :3] @ (cs * torch.tensor([i, 1.0, i], dtype=torch.float64))
+                            + poses[link][..., :3, 3]
+                            for i, link in enumerate(["base", "a", "b", "c", "d", "e", "f", "tip"])], dim=-2)
+
+    torch.testing.assert_close(robot.sphere_centers(q), ref_centers(q), rtol=0, atol=1e-12)
+    # Jacobians: autograd through the reference chain, per configuration.
+    J_ref = torch.autograd.functional.jacobian(lambda x: ref_centers(x).sum(0), q).permute(2, 0, 1, 3)
     J = robot.sphere_jacobians(q)
+    torch.testing.assert_close(J, J_ref, rtol=1e-10, atol=1e-12)
     assert _rel(J, _fd(robot.sphere_centers, q)) < 1e-5
     g = torch.randn(6, robot.n_spheres, 3, generator=gen, dtype=torch.float64)
-    torch.testing.assert_close(robot.pullback(q, g), torch.einsum("bsc,bscq->bq", g, J))
-    assert _rel(robot.ee_jacobian(q)[:, :3], _fd(lambda x: robot.ee_pose(x)[..., :3, 3], q)) < 1e-5
+    torch.testing.assert_close(robot.pullback(q, g), torch.einsum("bsc,bscq->bq", g, J_ref))
+    J_ee = torch.autograd.functional.jacobian(lambda x: chain.forward_kinematics(x)["f"][..., :3, 3].sum(0), q)
+    torch.testing.assert_close(robot.ee_jacobian(q)[:, :3], J_ee.permute(1, 0, 2), rtol=1e-10, atol=1e-12)
 
 
 def test_float32_inference_mode_and_batch_shapes(gen):
@@ -201,6 +263,8 @@ def test_float32_inference_mode_and_batch_shapes(gen):
     torch.testing.assert_close(p32.double(), robot.sphere_centers(q64), atol=1e-5, rtol=0)
     single = robot.sphere_centers(q64[0, 0])
     assert single.shape == (robot.n_spheres, 3)
+    torch.testing.assert_close(single, ReferenceRobot.builtin("panda").sphere_centers(q64[0, 0]), rtol=0, atol=1e-12)
+    torch.testing.assert_close(dq, robot.pullback(q64, torch.ones_like(p32).double()).float(), atol=1e-4, rtol=1e-5)
 
 
 def test_torch_compile_matches_eager(gen):
@@ -251,10 +315,13 @@ def test_wrong_joint_count_and_dtype_raise():
 
 
 def test_joints_outside_limits_are_computed_anyway():
+    """Out-of-limit joints are evaluated as given (no clamping), like the reference chain."""
     robot = nudge.load_robot("panda")
     q = robot.upper_limits + 1.0
     p = robot.sphere_centers(q)
-    assert torch.isfinite(p).all()
+    torch.testing.assert_close(p, ReferenceRobot.builtin("panda").sphere_centers(q.double()).to(p.dtype),
+                               rtol=0, atol=1e-6)
+    assert float((p - robot.sphere_centers(robot.upper_limits)).abs().max()) > 0.1  # not clamped
 
 
 def test_malformed_urdfs_raise(tmp_path):
