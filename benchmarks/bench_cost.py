@@ -14,67 +14,16 @@ Run (one CPU thread, as SPEC section 8 states)::
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import torch
 
 import nudge
-from nudge.world import Box, Cylinder, Sphere, Union
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import bench_args, machine_info, markdown_table, time_call, write_results  # noqa: E402
+from nudge.bench.scenes import (PkBaseline, bench_args, machine_info, markdown_table, one_box, table_top,
+                                time_call, write_results)
 
 
 def scenes() -> dict:
     """The benchmark's worlds: one box (as in the sphere-manifold task) and a table-top of five."""
     return {"1 box": one_box(), "table-top (5 primitives)": table_top()}
-
-
-def one_box() -> Box:
-    """A 10 cm box in the arm's workspace, like the sphere-manifold benchmark's obstacle."""
-    return Box(center=(0.45, 0.05, 0.40), half_extents=(0.05, 0.05, 0.05))
-
-
-def table_top() -> Union:
-    """A table-top scene: table slab, two boxes, a pole and a ball near the arm."""
-    return Union([
-        Box(center=(0.5, 0.0, -0.02), half_extents=(0.4, 0.6, 0.02)),
-        Box(center=(0.45, 0.1, 0.35), half_extents=(0.05, 0.04, 0.06)),
-        Box(center=(0.35, -0.3, 0.2), half_extents=(0.06, 0.06, 0.2)),
-        Cylinder(center=(0.6, 0.35, 0.3), radius=0.03, half_height=0.3),
-        Sphere(center=(0.4, 0.0, 0.6), radius=0.06),
-    ])
-
-
-class PkBaseline:
-    """The same cost with pytorch_kinematics FK and autograd."""
-
-    def __init__(self, robot: nudge.Robot, world, d_safe: float):
-        import pytorch_kinematics as pk
-
-        urdf = Path(str(nudge.robot.model._builtin_dir("panda") / "panda.urdf")).read_bytes()
-        self.chain = pk.build_chain_from_urdf(urdf).to(dtype=torch.float32)
-        self.names = self.chain.get_joint_parameter_names()
-        self.world, self.d_safe = world, d_safe
-        self.links = sorted(set(robot.sphere_links))
-        idx = [[i for i, s in enumerate(robot.spheres) if s.link == link] for link in self.links]
-        self.order = torch.tensor([i for ids in idx for i in ids])
-        self.centers = [torch.tensor([robot.spheres[i].center for i in ids]) for ids in idx]
-        self.radii = robot.sphere_radii.float()[self.order]
-        self.arm = [self.names.index(n) for n in robot.joint_names]
-
-    def __call__(self, q: torch.Tensor):
-        q = q.detach().requires_grad_(True)
-        full = torch.full((*q.shape[:-1], len(self.names)), 0.04)
-        full = full.index_copy(-1, torch.tensor(self.arm), q)
-        fk = self.chain.forward_kinematics(full.reshape(-1, len(self.names)))
-        p = torch.cat([fk[link].transform_points(c).reshape(*q.shape[:-1], -1, 3)
-                       for link, c in zip(self.links, self.centers)], dim=-2)
-        dist = self.world.distance(p)[0]
-        value = torch.relu(self.d_safe - dist + self.radii).pow(2).sum((-1, -2))
-        (grad,) = torch.autograd.grad(value.sum(), q)
-        return value.detach(), grad, self.order
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,56 +17,14 @@ Run (one CPU thread, as SPEC section 8 states)::
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import torch
 from scipy import ndimage
 
 import nudge
-from nudge.world import Box, DepthFrame, PinholeIntrinsics, Sphere, Union, VoxelESDF, look_at
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import bench_args, machine_info, markdown_table, time_call, write_results
-
-K = PinholeIntrinsics(fx=615.0, fy=615.0, cx=319.5, cy=239.5, width=640, height=480)  # D435-like
-SPHERES = [((0.55, 0.20, 0.12), 0.08), ((0.35, -0.25, 0.06), 0.06)]
-BOXES = [((0.50, -0.05, 0.12), (0.06, 0.05, 0.12)), ((0.70, 0.0, 0.05), (0.04, 0.15, 0.05)),
-         ((0.5, 0.0, -0.25), (0.8, 0.9, 0.25))]  # last: the table, top at z = 0
-GRIDS = {"1.6 x 1.6 x 1.2 m": ((-0.3, -0.8, -0.2), (1.6, 1.6, 1.2)),
-         "2 x 2 x 1.5 m": ((-0.5, -1.0, -0.3), (2.0, 2.0, 1.5))}
-
-
-def scene() -> Union:
-    """The table-top scene as analytic SDFs (SPHERES and BOXES)."""
-    return Union([Sphere(center=c, radius=r) for c, r in SPHERES] + [Box(center=c, half_extents=h)
-                                                                      for c, h in BOXES])
-
-
-def camera_frame(stamp: float = 0.0) -> DepthFrame:
-    """The benchmarks' 640x480 depth frame of :func:`scene`, exactly ray-cast."""
-    T = look_at((1.4, 0.0, 0.9), (0.5, 0.0, 0.05))
-    return DepthFrame(torch.from_numpy(ray_cast(T.numpy())), K, T, stamp=stamp)
-
-
-def ray_cast(T: np.ndarray) -> np.ndarray:
-    """Exact depth image (z in metres, 0 = no hit) of SPHERES and axis-aligned BOXES."""
-    u, v = np.meshgrid(np.arange(K.width), np.arange(K.height))
-    d = np.stack(((u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones(u.shape)), -1) @ T[:3, :3].T
-    o, best = T[:3, 3], np.full(u.shape, np.inf)
-    for c, r in SPHERES:
-        oc = o - np.asarray(c)
-        a, b, cc = (d * d).sum(-1), 2 * (d @ oc), oc @ oc - r * r
-        disc = b * b - 4 * a * cc
-        t = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
-        best = np.minimum(best, np.where((disc >= 0) & (t > 0), t, np.inf))
-    for c, h in BOXES:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t1, t2 = (np.asarray(c) - h - o) / d, (np.asarray(c) + h - o) / d
-        tmin, tmax = np.nanmax(np.minimum(t1, t2), -1), np.nanmin(np.maximum(t1, t2), -1)
-        best = np.minimum(best, np.where((tmax >= tmin) & (tmin > 0), tmin, np.inf))
-    return np.where(np.isfinite(best), best, 0.0).astype(np.float32)
+from nudge.bench.scenes import (GRIDS, K, bench_args, camera_frame, camera_scene, machine_info, markdown_table,
+                                time_call, write_results)
+from nudge.world import VoxelESDF
 
 
 def scipy_signed_edt(occupied: np.ndarray, voxel_size: float) -> np.ndarray:
@@ -89,7 +47,7 @@ def main(argv: list[str] | None = None) -> None:
     frame = camera_frame()
     robot = nudge.load_robot("panda")
     P_robot = query_points(robot)
-    analytic = scene()
+    analytic = camera_scene()
     rows = []
     grids = list(GRIDS.items())[:1] if args.quick else list(GRIDS.items())
     for name, (origin, extent) in grids:

@@ -14,17 +14,11 @@ over repeats.
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import torch
 
 import nudge
+from nudge.bench.scenes import PkBaseline, bench_args, machine_info, markdown_table, one_box, time_call, write_results
 from nudge.decoders import JointDelta
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_cost import PkBaseline, one_box  # noqa: E402
-from common import bench_args, machine_info, markdown_table, time_call, write_results  # noqa: E402
 
 READY = torch.tensor([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78])
 

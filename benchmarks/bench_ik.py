@@ -23,16 +23,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from pathlib import Path
 
 import torch
 
 import nudge
+from nudge.bench.scenes import machine_info, markdown_table, time_call, write_results
 from nudge.ik import IKConfig, ik_pullback, solve_ik, solve_ik_sequence
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import machine_info, markdown_table, time_call, write_results  # noqa: E402
 
 HOME = {"panda": [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785],
         "ur5e": [0.0, -1.571, 1.571, -1.571, -1.571, 0.0]}

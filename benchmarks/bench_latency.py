@@ -19,21 +19,17 @@ from __future__ import annotations
 
 import math
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
 
 import nudge
+from nudge.bench.scenes import GRIDS, bench_args, camera_frame, machine_info, markdown_table, write_results
 from nudge.bench.sphere.policy import ChunkDenoiser
 from nudge.decoders import JointDelta
 from nudge.samplers import flow_sample
 from nudge.world import VoxelESDF
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_esdf import GRIDS, camera_frame  # the same table-top frame and grid
-from common import bench_args, machine_info, markdown_table, write_results
 
 H, STEPS, GUIDED = 50, 10, 2
 Q0 = torch.tensor([[math.pi, -1.1, 1.75, -2.15, -1.57, 0.0]])  # UR5e's wrist 3 mm from the scene's obstacles

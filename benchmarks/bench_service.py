@@ -22,14 +22,9 @@ import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-
+from nudge.bench.scenes import GRIDS, bench_args, camera_frame, machine_info, markdown_table, time_call, write_results
 from nudge.world import DepthFrame, DepthSender, EsdfClient, LiveWorld, VoxelESDF
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_esdf import GRIDS, camera_frame  # the same table-top frame and grid
-from common import bench_args, machine_info, markdown_table, time_call, write_results
 
 GRID = "1.6 x 1.6 x 1.2 m"
 FPS = 30.0

@@ -32,7 +32,8 @@ def test_quick_benchmark_writes_everything_and_reproduces(tmp_path, capsys):
     assert main(["bench", "sphere", "--quick", "--no-figures", "--out", str(tmp_path / "b")]) == 0
     again = json.loads((tmp_path / "b" / "sphere.json").read_text())
     assert {k: v["summary"] for k, v in again["methods"].items()} == {k: v["summary"] for k, v in rec["methods"].items()}
-    assert "| Vanilla |" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "| Vanilla |" in out and "smoke test of the pipeline, not a result" in out  # quick mode says what it is
 
 
 def test_demo_prints_a_table_and_writes_figures(tmp_path, capsys):

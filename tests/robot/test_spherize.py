@@ -14,7 +14,7 @@ from nudge.robot.spheres import CollisionSphere, load_spheres
 from nudge.robot.spherize import (
     FitConfig, evaluate_spheres, fit_spheres, load_mesh, spheres_by_link, summarize_reports,
 )
-from nudge.robot import spherize_cli
+from nudge.cli import spherize as spherize_cli
 
 REPO = Path(__file__).resolve().parents[2]
 ASSETS = REPO / "src" / "nudge" / "robot" / "assets"

@@ -1,59 +1,67 @@
-"""The ``nudge`` command line: ``nudge <command> ...``.
+"""The `nudge` command line: `nudge <command> ...`.
 
 Commands:
     spherize    fit collision spheres to a mesh or to a URDF's collision meshes
     serve-esdf  fuse depth frames into a voxel ESDF and serve snapshots over ZMQ
     robots      list the built-in robots and their sphere sets
     demo        the shipped sphere-manifold policy with and without NUDGE
-    bench       task benchmarks (``nudge bench sphere``, ``sphere-demos``, ``sphere-train``)
+    bench       task benchmarks (nudge bench sphere, sphere-demos, sphere-train)
+
+Each command is a module with `add_arguments(parser)` and `run(args) -> int`. A command's
+`run` raises `ValueError` (or `FileNotFoundError`) with a one-line message for bad
+arguments; `main` prints it under that command's usage and exits with status 2, as
+argparse does for the errors it finds itself.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from typing import Sequence
 
+from ._command import add_command
 
-def _robots(args: argparse.Namespace) -> int:
-    from nudge.robot.model import builtin_robots, load_robot
+__all__ = ["add_command", "build_parser", "main"]
 
-    for name in builtin_robots():
-        r = load_robot(name)
-        subsets = ", ".join(f"{k} ({len(r.sphere_subset(k))})" for k in r.subsets) or "-"
-        print(f"{name:8s} n_q={r.n_q} spheres={r.n_spheres:3d} ee_link={r.ee_link:16s} subsets: {subsets}")
-    return 0
-
-
-def add_command(sub, name: str, help: str, module) -> argparse.ArgumentParser:
-    """A sub-command whose ``module`` provides ``add_arguments(parser)`` and ``run(args)``."""
-    p = sub.add_parser(name, help=help)
-    module.add_arguments(p)
-    p.set_defaults(func=module.run)
-    return p
+_DESCRIPTION = "NUDGE: whole-body obstacle avoidance for diffusion and flow policies, from the command line."
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="nudge", description=__doc__.split("\n\n")[0])
-    sub = parser.add_subparsers(dest="command", metavar="command")
-    sub.required = True
-    from nudge.robot import spherize_cli
+    """The ``nudge`` parser with every command."""
+    from nudge.bench.sphere import demo
 
-    add_command(sub, "spherize", "fit collision spheres to meshes (cuRobo YAML out)", spherize_cli)
-    from nudge.world import service
+    from . import bench, robots, serve_esdf, spherize
 
-    add_command(sub, "serve-esdf", "live ESDF from depth frames over ZMQ (publishes snapshots)", service)
-    p = sub.add_parser("robots", help="list the built-in robots")
-    p.set_defaults(func=_robots)
-    from nudge.bench import cli as bench_cli
-
-    bench_cli.add_demo(sub)
-    bench_cli.add_bench(sub)
+    parser = argparse.ArgumentParser(prog="nudge", description=_DESCRIPTION)
+    parser.set_defaults(command_parser=parser)
+    sub = parser.add_subparsers(dest="command", metavar="command", required=True)
+    add_command(sub, "spherize", "fit collision spheres to meshes (cuRobo YAML out)", spherize,
+                description=spherize.DESCRIPTION)
+    add_command(sub, "serve-esdf", "live ESDF from depth frames over ZMQ (publishes snapshots)", serve_esdf)
+    add_command(sub, "robots", "list the built-in robots and their sphere sets", robots)
+    add_command(sub, "demo", f"the shipped policy with and without NUDGE (table + figures, {demo.DURATION})", demo,
+                description=demo.DESCRIPTION)
+    add_command(sub, "bench", "task benchmarks: the sphere-manifold experiment", bench)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``nudge`` with ``argv`` (default: the process's arguments); returns the exit status.
+
+    Bad arguments exit with status 2 (``SystemExit``) after one error line under the usage of
+    the command they were given to.
+    """
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    command_parser: argparse.ArgumentParser = args.command_parser
+    if extra:
+        command_parser.error(f"unrecognized arguments: {' '.join(extra)} (see '{command_parser.prog} --help')")
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError) as exc:
+        message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        command_parser.error(message)
+    return 2  # not reached: error() exits
 
 
 if __name__ == "__main__":

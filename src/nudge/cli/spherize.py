@@ -1,4 +1,4 @@
-"""``nudge spherize``: fit collision spheres to one mesh or to a URDF's collision meshes.
+"""`nudge spherize`: fit collision spheres to one mesh or to a URDF's collision meshes.
 
 Usage::
 
@@ -14,8 +14,8 @@ places every ``<collision>`` element of a link (meshes scaled and moved by their
 ``package://pkg/path`` and relative file names are resolved against the URDF's folder
 (and, for ``package://``, its parents).
 
-This module is wired into the ``nudge`` CLI as a subcommand via :func:`add_arguments`
-and :func:`run`; :func:`main` runs it standalone.
+This module is the ``nudge spherize`` command (:func:`add_arguments`, :func:`run`);
+:func:`main` runs it on its own argument list.
 """
 
 from __future__ import annotations
@@ -29,13 +29,17 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-from .spheres import CollisionSphere, save_spheres
-from .spherize import FitConfig, SphereFitReport, fit_spheres, load_mesh, prepare_mesh, summarize_reports
+from nudge.robot.spheres import CollisionSphere, save_spheres
+from nudge.robot.spherize import (FitConfig, SphereFitReport, fit_spheres, load_mesh, prepare_mesh,
+                                  summarize_reports)
 
 __all__ = [
-    "add_arguments", "run", "main", "parse_transform", "resolve_mesh_path",
+    "DESCRIPTION", "add_arguments", "run", "main", "parse_transform", "resolve_mesh_path",
     "urdf_collision_meshes", "format_reports",
 ]
+
+DESCRIPTION = ("Fit collision spheres to one mesh (MESH) or to every link's collision geometry of a URDF "
+               "(--urdf), print a coverage / over-inflation report, and write cuRobo collision_spheres YAML.")
 
 
 def parse_transform(values: Sequence[float] | None) -> np.ndarray | None:
@@ -138,24 +142,31 @@ def format_reports(reports: Sequence[SphereFitReport], total: bool = True) -> st
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``spherize`` arguments to ``parser`` (a subparser or a fresh parser)."""
-    parser.add_argument("mesh", nargs="?", help="mesh file (any format trimesh reads)")
+    parser.add_argument("mesh", nargs="?", help="mesh file (any format trimesh reads); or give --urdf instead")
     parser.add_argument("--link", help="link name for the spheres (default: mesh file stem)")
     parser.add_argument("--transform", nargs="+", type=float, metavar="V",
                         help="T_link_mesh: x y z roll pitch yaw (m, rad) or 16 numbers row-major")
     parser.add_argument("--urdf", help="fit every link's collision geometry from this URDF")
     parser.add_argument("--links", help="comma-separated links for --urdf (default: all with collision)")
     d = FitConfig()
-    parser.add_argument("--max-spheres", type=int, default=d.max_spheres, help="per link")
-    parser.add_argument("--coverage", type=float, default=0.98, help="target surface coverage")
+    parser.add_argument("--max-spheres", type=int, default=d.max_spheres,
+                        help=f"most spheres per link (default {d.max_spheres})")
+    parser.add_argument("--coverage", type=float, default=0.98,
+                        help="target fraction of surface samples covered, in (0, 1] (default 0.98)")
     parser.add_argument("--inflation", type=float, default=d.inflation,
-                        help="max reach of a sphere beyond the surface, m")
+                        help=f"max reach of a sphere beyond the surface, m (default {d.inflation:g})")
     parser.add_argument("--coverage-tol", type=float, default=d.coverage_tol,
-                        help="a surface sample within this distance of a sphere counts as covered, m")
-    parser.add_argument("--min-radius", type=float, default=d.min_radius, help="m")
-    parser.add_argument("--samples", type=int, default=d.n_surface, help="surface samples")
-    parser.add_argument("--candidates", type=int, default=d.n_candidates, help="candidate centres")
-    parser.add_argument("--seed", type=int, default=d.seed)
-    parser.add_argument("--out", default="spheres.yml", help="output YAML (cuRobo collision_spheres)")
+                        help=f"a surface sample within this distance of a sphere counts as covered, m "
+                             f"(default {d.coverage_tol:g})")
+    parser.add_argument("--min-radius", type=float, default=d.min_radius,
+                        help=f"smallest sphere radius, m (default {d.min_radius:g})")
+    parser.add_argument("--samples", type=int, default=d.n_surface,
+                        help=f"surface samples per link (default {d.n_surface})")
+    parser.add_argument("--candidates", type=int, default=d.n_candidates,
+                        help=f"candidate centres per link (default {d.n_candidates})")
+    parser.add_argument("--seed", type=int, default=d.seed, help=f"random seed of the samples (default {d.seed})")
+    parser.add_argument("--out", default="spheres.yml",
+                        help="output YAML, cuRobo collision_spheres format (default spheres.yml)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -163,23 +174,20 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     if (args.mesh is None) == (args.urdf is None):
-        raise SystemExit("spherize: give exactly one of MESH or --urdf URDF")
+        raise ValueError("give exactly one of MESH or --urdf URDF")
     if args.urdf is None and args.links:
-        raise SystemExit("spherize: --links needs --urdf")
+        raise ValueError("--links needs --urdf URDF (with MESH, name the link with --link)")
     if args.urdf is not None and (args.link or args.transform):
-        raise SystemExit("spherize: --link/--transform apply to MESH mode only")
-    try:
-        config = FitConfig(max_spheres=args.max_spheres, coverage=args.coverage, inflation=args.inflation,
-                           coverage_tol=args.coverage_tol, min_radius=args.min_radius,
-                           n_surface=args.samples, n_candidates=args.candidates, seed=args.seed)
-        if args.urdf is not None:
-            links = [s.strip() for s in args.links.split(",") if s.strip()] if args.links else None
-            meshes = urdf_collision_meshes(args.urdf, links)
-        else:
-            name = args.link or Path(args.mesh).stem
-            meshes = {name: load_mesh(args.mesh, parse_transform(args.transform))}
-    except (ValueError, FileNotFoundError) as exc:
-        raise SystemExit(f"spherize: {exc}") from exc
+        raise ValueError("--link and --transform apply to MESH only; leave them out with --urdf")
+    config = FitConfig(max_spheres=args.max_spheres, coverage=args.coverage, inflation=args.inflation,
+                       coverage_tol=args.coverage_tol, min_radius=args.min_radius,
+                       n_surface=args.samples, n_candidates=args.candidates, seed=args.seed)
+    if args.urdf is not None:
+        links = [s.strip() for s in args.links.split(",") if s.strip()] if args.links else None
+        meshes = urdf_collision_meshes(args.urdf, links)
+    else:
+        name = args.link or Path(args.mesh).stem
+        meshes = {name: load_mesh(args.mesh, parse_transform(args.transform))}
     spheres: list[CollisionSphere] = []
     reports: list[SphereFitReport] = []
     for name in tqdm(list(meshes), desc="spherize", unit="link", file=sys.stderr):
@@ -203,14 +211,17 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Standalone entry point: ``python -m nudge.robot.spherize_cli ...``."""
+    """``nudge spherize`` on its own argument list (default: the process's); returns the exit status.
+
+    A bad argument raises ``SystemExit`` carrying the one-line message, after the usage.
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="nudge spherize", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="nudge spherize", description=DESCRIPTION)
     add_arguments(parser)
     args = parser.parse_args(argv)
     args._argv = argv
-    return run(args)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        return run(args)
+    except (ValueError, FileNotFoundError) as exc:
+        parser.print_usage(sys.stderr)
+        raise SystemExit(f"nudge spherize: error: {exc}") from None

@@ -4,12 +4,13 @@ A handful of episodes of the default scene (the benchmark's task, seed 1): the
 policy plans 16-step joint-delta chunks with DDIM in 10 steps; unguided, its arm
 sweeps through the box; with NUDGE (rho = 0.15, the value `nudge bench sphere` chooses on
 calibration episodes, with the benchmark's kappa) the same policy, the same noise and the same episodes avoid it. Prints a
-table and writes ``demo_paths.png`` and ``demo_denoising.png``. About 10 s on a CPU.
+table and writes ``demo_paths.png`` and ``demo_denoising.png`` (timing: :data:`DURATION`).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -24,17 +25,31 @@ from .rollout import evaluate, rollout
 from .run import _COLS, calibrate
 from .task import make_episodes
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["DESCRIPTION", "DURATION", "add_arguments", "check_arguments", "run"]
+
+DURATION = "about 15 s on one CPU core, 7 s with --no-figures"
+DESCRIPTION = (f"The shipped sphere-manifold policy on 20 episodes of the benchmark's scene, unguided and with "
+               f"NUDGE: prints a table, writes two figures ({DURATION}).")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--rho", type=float, default=0.15, help="NUDGE scale (default: the benchmark's calibration choice)")
-    p.add_argument("--out", type=Path, default=Path("out/demo"))
-    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--episodes", type=int, default=20, help="episodes of the benchmark's scene (default 20)")
+    p.add_argument("--rho", type=float, default=0.15,
+                   help="NUDGE scale (default 0.15, the benchmark's calibration choice)")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="folder for the figures (default out/demo)")
+    p.add_argument("--no-figures", action="store_true", help="print the table only")
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Raise ``ValueError`` with a one-line message for arguments the demo cannot run."""
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    if not (math.isfinite(args.rho) and args.rho >= 0):
+        raise ValueError(f"--rho must be a finite number >= 0 (0 = no guidance), got {args.rho}")
 
 
 def run(args: argparse.Namespace) -> int:
+    check_arguments(args)
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     policy = load_pretrained()

@@ -10,7 +10,7 @@ per-episode records, seeds, kappa, machine), ``sphere_paths.png`` (TCP paths of 
 episodes per method), ``sphere_metrics.png`` (the metrics as bars) and
 ``sphere_denoising.png`` (one chunk's clean estimates across the 10 denoising steps,
 unguided beside guided) and ``sphere_rho_sweep.png`` (NUDGE over a wider range of rho
-against the baselines). ``--quick`` runs 8 episodes, no sweep, for CI.
+against the baselines). ``--quick`` runs 8 episodes, no sweep: a smoke test for CI, not a result.
 
 Seeds: test episodes ``seed`` (default 1), calibration episodes ``calib_seed`` (2,
 disjoint from the test set), sampler noise ``noise_seed`` (0, identical for every
@@ -35,12 +35,13 @@ import nudge
 
 from ..contact import BoxContactChecker
 from ..report import machine_info, markdown_table
+from .box_per_row import BoxPerRow
 from .methods import Nudge, OmniGuideStyle, PostProjected, RailStyle, Vanilla
 from .policy import SpherePolicy, load_pretrained
 from .rollout import METRICS, rollout, evaluate
 from .task import Episodes, make_episodes
 
-__all__ = ["PAPER", "calibrate", "run_benchmark", "add_arguments", "run"]
+__all__ = ["PAPER", "calibrate", "run_benchmark", "add_arguments", "check_arguments", "run"]
 
 # The paper's Table "Sphere-manifold results" (SPEC section 7).
 PAPER = {
@@ -64,7 +65,7 @@ def calibrate(policy: SpherePolicy, episodes: Episodes, noise_seed: int = 0, d_s
     R, E = res.chunks.shape[:2]
     A = policy.normalizer.normalize(res.chunks).reshape(R * E, task.horizon, robot.n_q)
     q_t = res.q[:, ::task.exec_steps][:, :R].transpose(0, 1).reshape(R * E, robot.n_q)
-    world = nudge.world.BoxPerRow(episodes.box_center.repeat(R, 1), episodes.box_half.repeat(R, 1))
+    world = BoxPerRow(episodes.box_center.repeat(R, 1), episodes.box_half.repeat(R, 1))
     cost = nudge.CollisionCost(robot.with_spheres("arm_hand"), world, d_safe=d_safe)
     meta = {"episodes": E, "chunks": R * E, "seed": episodes.seed, "noise_seed": noise_seed, "d_safe": d_safe}
     return nudge.calibrate_kappa(cost, policy.decoder(), A, q_t, meta=meta)
@@ -182,13 +183,27 @@ def write(record: dict, out: Path, command: str, policy: SpherePolicy, figures: 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out/sphere"), help="output folder (default out/sphere)")
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--calibration", type=int, default=50, help="calibration episodes for kappa")
-    p.add_argument("--seed", type=int, default=1, help="test-episode seed")
+    p.add_argument("--episodes", type=int, default=200, help="test episodes (default 200)")
+    p.add_argument("--calibration", type=int, default=50, help="calibration episodes for kappa and rho (default 50)")
+    p.add_argument("--seed", type=int, default=1, help="test-episode seed (default 1)")
     p.add_argument("--policy", type=Path, default=None, help="checkpoint (default: the shipped one)")
-    p.add_argument("--quick", action="store_true", help="8 episodes, 8 calibration episodes (CI)")
-    p.add_argument("--no-figures", action="store_true")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--quick", action="store_true",
+                   help="8 test and 8 calibration episodes, no rho sweep: a smoke test of the pipeline (CI), not a result")
+    p.add_argument("--no-figures", action="store_true", help="write the table and JSON only")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Raise ``ValueError`` with a one-line message for arguments the benchmark cannot run."""
+    for flag, v in (("--episodes", args.episodes), ("--calibration", args.calibration), ("--threads", args.threads)):
+        if v < 1:
+            raise ValueError(f"{flag} must be >= 1, got {v}")
+    if args.quick and (args.episodes != 200 or args.calibration != 50):
+        raise ValueError("--quick runs 8 test and 8 calibration episodes; give either --quick or --episodes/--calibration")
+
+
+QUICK_NOTE = ("quick mode: 8 episodes, a smoke test of the pipeline, not a result "
+              "(the benchmark is `nudge bench sphere`, 200 episodes)")
 
 
 def _command(args: argparse.Namespace) -> str:
@@ -205,13 +220,18 @@ def _command(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_arguments(args)
     torch.set_num_threads(args.threads)
     policy = SpherePolicy.load(args.policy) if args.policy else load_pretrained()
     n, nc = (8, 8) if args.quick else (args.episodes, args.calibration)
+    if args.quick:
+        print(QUICK_NOTE, file=sys.stderr)
     t0 = time.perf_counter()
     record = run_benchmark(policy, n, nc, seed=args.seed, sweep=() if args.quick else SWEEP)
     record["total_time_s"] = round(time.perf_counter() - t0, 1)
     command = _command(args)
     write(record, args.out, command, policy, figures=not args.no_figures)
+    if args.quick:
+        print(f"{QUICK_NOTE}:")
     print(table(record))
     return 0

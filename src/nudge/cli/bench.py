@@ -1,0 +1,141 @@
+"""`nudge bench ...`: the task benchmarks' commands.
+
+`nudge bench sphere` runs every method on the sphere-manifold benchmark;
+`sphere-demos` and `sphere-train` regenerate its demonstrations and its policy. The
+sphere-manifold task is defined for the Panda (its demonstrations, the shipped policy
+and the Bullet contact checker are the Panda's), so `--robot` accepts only `panda`
+there and says so; a task that runs on other robots takes any built-in name.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from ._command import add_command
+
+__all__ = ["add_arguments", "run", "check_positive", "check_fraction"]
+
+SPHERE_ROBOTS = ("panda",)
+_ROBOT_HELP = ("robot (default panda; the sphere-manifold task is Panda-only: its demonstrations, the shipped "
+               "policy and the contact checker use the Panda's kinematics and meshes)")
+
+
+def check_positive(name: str, value, minimum=1) -> None:
+    """Raise ``ValueError`` naming the option unless ``value`` is finite and ``>= minimum``."""
+    if not (math.isfinite(value) and value >= minimum):
+        raise ValueError(f"{name} must be >= {minimum:g}, got {value!r}")
+
+
+def check_fraction(name: str, value: float) -> None:
+    """Raise ``ValueError`` naming the option unless ``0 <= value <= 1``."""
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+
+
+def _check_robot(args: argparse.Namespace) -> None:
+    if args.robot not in SPHERE_ROBOTS:
+        from nudge.robot.model import builtin_robots
+
+        known = builtin_robots()
+        what = "a built-in robot, but" if args.robot in known else f"not a built-in robot ({', '.join(known)}), and"
+        raise ValueError(f"--robot {args.robot!r} is {what} the sphere-manifold task is Panda-only: "
+                         f"use --robot panda (or leave --robot out)")
+
+
+class _Sphere:
+    """``nudge bench sphere``: arguments and validation here, the benchmark in ``bench/sphere/run.py``."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        from nudge.bench.sphere import run as sphere_run
+
+        sphere_run.add_arguments(p)
+        p.add_argument("--robot", default="panda", help=_ROBOT_HELP)
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        from nudge.bench.sphere import run as sphere_run
+
+        _check_robot(args)
+        return sphere_run.run(args)
+
+
+class _Demos:
+    """``nudge bench sphere-demos``."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--out", type=Path, default=Path("data/sphere_demos.npz"),
+                       help="output file (default data/sphere_demos.npz)")
+        p.add_argument("--n", type=int, default=21_760, help="number of demonstrations (default 21,760, the paper's)")
+        p.add_argument("--seed", type=int, default=0, help="random seed of starts and goals (default 0)")
+        p.add_argument("--robot", default="panda", help=_ROBOT_HELP)
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        import nudge
+        from nudge.bench.sphere.demos import generate_demos
+
+        _check_robot(args)
+        check_positive("--n", args.n)
+        demos = generate_demos(nudge.load_robot(args.robot), n=args.n, seed=args.seed)
+        demos.save(args.out)
+        print(f"wrote {len(demos)} demonstrations ({len(demos.q)} states) to {args.out}")
+        return 0
+
+
+class _Train:
+    """``nudge bench sphere-train``."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--demos", type=Path, default=Path("data/sphere_demos.npz"),
+                       help="demonstrations from nudge bench sphere-demos (default data/sphere_demos.npz)")
+        p.add_argument("--out", type=Path, default=Path("data/sphere_policy.safetensors"),
+                       help="checkpoint to write; a loss plot is written beside it (default data/sphere_policy.safetensors)")
+        p.add_argument("--steps", type=int, default=30_000, help="optimizer steps (default 30,000)")
+        p.add_argument("--batch", type=int, default=512, help="batch size (default 512)")
+        p.add_argument("--hidden", type=int, default=512, help="hidden width of the denoiser (default 512)")
+        p.add_argument("--depth", type=int, default=4, help="residual blocks of the denoiser (default 4)")
+        p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+        p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+        p.add_argument("--state-noise", type=float, default=0.05,
+                       help="state-noise augmentation std in rad; 0 = off (default 0.05)")
+        p.add_argument("--noise-frac", type=float, default=0.5, help="fraction of samples perturbed (default 0.5)")
+        p.add_argument("--recover-steps", type=int, default=8,
+                       help="deltas over which a perturbation is taken back (default 8)")
+        p.add_argument("--robot", default="panda", help=_ROBOT_HELP)
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        import nudge
+        from nudge.bench.sphere.demos import Demos
+        from nudge.bench.sphere.train import TrainConfig, train
+
+        _check_robot(args)
+        for name in ("steps", "batch", "hidden", "depth", "threads", "recover_steps"):
+            check_positive("--" + name.replace("_", "-"), getattr(args, name))
+        check_positive("--state-noise", args.state_noise, minimum=0)
+        check_fraction("--noise-frac", args.noise_frac)
+        demos = Demos.load(args.demos)
+        cfg = TrainConfig(steps=args.steps, batch=args.batch, seed=args.seed, threads=args.threads,
+                          hidden=args.hidden, depth=args.depth, state_noise=args.state_noise,
+                          noise_frac=args.noise_frac, recover_steps=args.recover_steps)
+        train(nudge.load_robot(args.robot), demos, args.out, cfg)
+        print(f"wrote {args.out}, {Path(args.out).with_suffix('.loss.png')}")
+        return 0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``nudge bench`` benchmarks, one sub-command each."""
+    sub = parser.add_subparsers(dest="benchmark", metavar="benchmark", required=True)
+    add_command(sub, "sphere", "every method on the sphere-manifold benchmark: table, JSON, figures", _Sphere)
+    add_command(sub, "sphere-demos", "generate the sphere-manifold task's 21,760 demonstrations", _Demos)
+    add_command(sub, "sphere-train", "train the sphere-manifold diffusion policy (DDPM)", _Train)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Never called: each benchmark's own ``run`` is the parsed ``func``."""
+    return args.func(args)
