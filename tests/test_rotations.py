@@ -71,13 +71,27 @@ def test_exp_small_angle_is_first_order(gen):
     assert torch.allclose(R, torch.eye(3, dtype=D) + rot.skew(r), atol=1e-17)
 
 
-def test_exp_gradient_finite_at_zero():
+def test_exp_and_log_gradients_at_zero_angle():
+    """At the identity the Taylor branches carry the exact first-order derivatives.
+
+    ``Exp(r) = I + [r]x + O(|r|^2)``, so ``dExp/dr_i = [e_i]x`` at ``r = 0``. For a
+    quaternion ``(w, v)`` near ``s (1, 0, 0, 0)``, ``log(R(q)) = 2 atan2(|v|, w) v / |v|
+    = (2 / s) v + O(|v|^2)``, so its Jacobian is ``(2 / s) [0 | I]`` (no ``w`` part).
+    """
+    J = torch.autograd.functional.jacobian(rot.axis_angle_to_matrix, torch.zeros(3, dtype=D))
+    eye = torch.eye(3, dtype=D)
+    for i in range(3):
+        assert torch.equal(J[..., i], rot.skew(eye[i])), i
+    # A weighted sum: d<W, Exp(r)>/dr at 0 is vee(W - W^T).
+    W = torch.tensor([[0.3, -1.2, 0.7], [2.0, 0.1, -0.4], [0.5, 1.1, -0.9]], dtype=D)
     r = torch.zeros(3, dtype=D, requires_grad=True)
-    rot.axis_angle_to_matrix(r).sum().backward()
-    assert torch.isfinite(r.grad).all()
-    q = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=D, requires_grad=True)
-    rot.matrix_to_axis_angle(rot.quaternion_to_matrix(q)).sum().backward()
-    assert torch.isfinite(q.grad).all()
+    (rot.axis_angle_to_matrix(r) * W).sum().backward()
+    torch.testing.assert_close(r.grad, vee(W - W.T), rtol=0, atol=1e-15)
+    for s in (1.0, 2.5):
+        q = torch.tensor([s, 0.0, 0.0, 0.0], dtype=D)
+        Jq = torch.autograd.functional.jacobian(lambda x: rot.matrix_to_axis_angle(rot.quaternion_to_matrix(x)), q)
+        expect = torch.cat([torch.zeros(3, 1, dtype=D), (2.0 / s) * eye], dim=1)
+        torch.testing.assert_close(Jq, expect, rtol=0, atol=1e-12)
 
 
 # ------------------------------------------------------------------- quaternions
@@ -232,6 +246,10 @@ def test_float32_and_inference_mode(gen):
             a = rot.from_matrix(rep, R)
             assert a.dtype == torch.float32
             assert torch.allclose(rot.to_matrix(rep, a), R, atol=1e-5)
-            assert torch.isfinite(rot.omega_jacobian(rep, a)).all()
+            J32 = rot.omega_jacobian(rep, a)
+            assert J32.dtype == torch.float32
+            # The float64 Jacobian of the same parameters (itself checked against finite
+            # differences above) to float32 accuracy.
+            torch.testing.assert_close(J32.double(), rot.omega_jacobian(rep, a.double()), atol=1e-5, rtol=1e-4)
         e = rot.rotation_error(R, R)
         assert e.abs().max() < 1e-3
