@@ -4,6 +4,7 @@ import pytest
 import torch
 
 import nudge
+from nudge.bench.sphere.box_per_row import BoxPerRow
 from tests.conftest import central_fd
 
 
@@ -15,7 +16,7 @@ def _boxes(gen, E=4):
 
 def test_each_row_sees_only_its_own_box(gen):
     c, h = _boxes(gen)
-    w = nudge.world.BoxPerRow(c, h)
+    w = BoxPerRow(c, h)
     p = torch.rand(4, 6, 5, 3, generator=gen, dtype=torch.float64) - 0.5
     d, g = w.distance(p)
     assert d.shape == (4, 6, 5) and g.shape == (4, 6, 5, 3)
@@ -28,7 +29,7 @@ def test_each_row_sees_only_its_own_box(gen):
 
 def test_gradient_matches_finite_differences(gen):
     c, h = _boxes(gen, 3)
-    w = nudge.world.BoxPerRow(c, h)
+    w = BoxPerRow(c, h)
     p = c[:, None] + 0.3 * (torch.rand(3, 8, 3, generator=gen, dtype=torch.float64) - 0.5)  # inside and outside
     _, g = w.distance(p)
     fd = central_fd(lambda x: w.distance(x)[0], p, eps=1e-7)
@@ -37,11 +38,11 @@ def test_gradient_matches_finite_differences(gen):
 
 def test_float32_and_guidance_cost(gen):
     c, h = _boxes(gen, 2)
-    w = nudge.world.BoxPerRow(c, h)
+    w = BoxPerRow(c, h)
     d32, _ = w.distance(torch.zeros(2, 3, 3))
     assert d32.dtype == torch.float32
     robot = nudge.load_robot("panda")
-    cost = nudge.CollisionCost(robot, nudge.world.BoxPerRow([[0.45, 0, 0.3], [5.0, 5.0, 5.0]], [[0.1] * 3] * 2))
+    cost = nudge.CollisionCost(robot, BoxPerRow([[0.45, 0, 0.3], [5.0, 5.0, 5.0]], [[0.1] * 3] * 2))
     q = torch.tensor([0.0, 0.3, 0.0, -2.0, 0.0, 2.3, 0.78]).expand(2, 4, 7)
     value, _ = cost(q)
     assert value[0] > 0 and value[1] == 0  # row 1's box is far away
@@ -55,10 +56,10 @@ def test_float32_and_guidance_cost(gen):
 ])
 def test_bad_boxes_raise(center, half, match):
     with pytest.raises(ValueError, match=match):
-        nudge.world.BoxPerRow(center, half)
+        BoxPerRow(center, half)
 
 
 def test_points_must_have_one_row_per_box():
-    w = nudge.world.BoxPerRow([[0, 0, 0]] * 2, [[0.1] * 3] * 2)
+    w = BoxPerRow([[0, 0, 0]] * 2, [[0.1] * 3] * 2)
     with pytest.raises(ValueError, match="one row per box"):
         w.distance(torch.zeros(3, 5, 3))

@@ -8,6 +8,7 @@ import torch
 
 import nudge
 from nudge.bench.contact import BoxContactChecker
+from nudge.bench.sphere.box_per_row import BoxPerRow
 from nudge.bench.sphere.demos import generate_demos
 from nudge.bench.sphere.methods import Nudge, Vanilla
 from nudge.bench.sphere.policy import SpherePolicy, load_pretrained, pretrained_path
@@ -72,7 +73,7 @@ def test_initial_loss_is_one_and_training_lowers_it(robot, tmp_path):
 def test_weight_zero_reproduces_the_unguided_sampler_exactly(tiny, robot):
     policy = tiny[0]
     ep = make_episodes(robot, TASK, 4, seed=5)
-    world = nudge.world.BoxPerRow(ep.box_center, ep.box_half)
+    world = BoxPerRow(ep.box_center, ep.box_half)
     guide = nudge.Guide(nudge.CollisionCost(robot, world), policy.decoder(), w=0.0)
     noise = torch.randn(4, 16, 7, generator=torch.Generator().manual_seed(0))
     a = policy.sample(ep.q_start.float(), ep.p_goal.float(), noise=noise)

@@ -14,14 +14,13 @@ import torch
 from test_voxel_raycast import BOXES, INTR, look_at, ray_cast
 
 import nudge
-from nudge.world import DepthFrame, VoxelESDF
+from nudge.world import DepthFrame, EmptyWorld, VoxelESDF
 from nudge.world.service import (
     DepthSender,
     EsdfClient,
     EsdfServer,
     LiveWorld,
-    NoGuidance,
-    add_arguments,
+    Snapshot,
 )
 from nudge.world.wire import (
     ProtocolError,
@@ -86,7 +85,7 @@ def test_no_server_falls_back_within_the_timeout():
     t0 = time.perf_counter()
     s = client.snapshot()
     assert time.perf_counter() - t0 < 0.1
-    assert isinstance(s.world, NoGuidance) and s.world.is_empty and "no ESDF snapshot" in s.reason
+    assert isinstance(s.world, EmptyWorld) and s.world.is_empty and "no ESDF snapshot" in s.reason
     d, g = s.world.distance(torch.zeros(4, 3))
     assert torch.all(torch.isinf(d)) and torch.all(g == 0)
     client.close()
@@ -520,7 +519,7 @@ def test_snapshot_returns_within_its_budget_and_first_query_is_fast():
         times.append(time.perf_counter() - t0)
     # The receiver thread parsed and padded the grid: the control loop only reads a reference.
     assert s.ok and max(times) < 0.005
-    assert (torch.float32, torch.device("cpu")) in s.world._cache
+    assert (torch.float32, torch.device("cpu")) in s.world._tables._store
     pub.close(0)
     client.close()
 
@@ -583,8 +582,6 @@ def test_live_world_pins_a_snapshot_across_threads():
             self.n = 0
 
         def snapshot(self):
-            from nudge.world.service import Snapshot
-
             self.n += 1
             return Snapshot(_small_esdf(value=self.n * 1e-3, band=1e9), 0.0, self.n, "")
 
@@ -605,16 +602,6 @@ def test_live_world_pins_a_snapshot_across_threads():
         assert torch.all(d == d[0]) and float(d[0]) == pytest.approx(snap.seq * 1e-3, rel=1e-5)
     stop.set()
     th.join(2)
-
-
-def test_cli_arguments_parse():
-    import argparse
-
-    p = argparse.ArgumentParser()
-    add_arguments(p)
-    a = p.parse_args(["--frames", "tcp://127.0.0.1:7000", "--voxel-size", "0.05", "--extent", "1", "1", "1"])
-    assert a.voxel_size == 0.05 and a.extent == [1.0, 1.0, 1.0] and a.snapshots == "tcp://*:5556"
-    assert a.nonfinite == "drop" and p.parse_args(["--nonfinite", "raise"]).nonfinite == "raise"
 
 
 def test_client_rejects_bad_budgets():

@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
-from test_voxel_raycast import frames, scene_sdf
+from test_voxel_raycast import BOXES, SPHERES, frames, scene_sdf
 
 import nudge
 from nudge.world import Box, VoxelESDF
@@ -82,17 +83,61 @@ def test_gradient_is_the_derivative_of_the_interpolant():
     assert torch.allclose(e.distance(C)[0], vals, atol=1e-12)
 
 
+def _scene_closed_form(p: np.ndarray) -> np.ndarray:
+    """The ray-cast scene's exact SDF at ``p [..., 3]`` (numpy float64, from the geometric
+    definitions of a ball and an axis-aligned box, independent of nudge.world)."""
+    d = [np.linalg.norm(p - np.asarray(c), axis=-1) - r for c, r in SPHERES]
+    for c, h in BOXES:
+        q = np.abs(p - np.asarray(c)) - np.asarray(h)
+        d.append(np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(-1), 0.0))
+    return np.min(d, axis=0)
+
+
 def test_collision_cost_and_guide_take_it_unchanged(esdf):
     robot = nudge.load_robot("panda")
     q = torch.zeros(2, 4, robot.n_q)
     q[..., 1], q[..., 3], q[..., 5] = 0.3, -1.8, 2.0
-    cost_v, grad_v = nudge.CollisionCost(robot, esdf, d_safe=0.02)(q)
-    cost_a, _ = nudge.CollisionCost(robot, scene_sdf(), d_safe=0.02)(q)
+    q[1, :, 0] = torch.linspace(-0.5, 0.5, 4)  # the second trajectory sweeps the base joint
+    d_safe = 0.02
+    cost_v, grad_v = nudge.CollisionCost(robot, esdf, d_safe=d_safe)(q)
+    cost_a, _ = nudge.CollisionCost(robot, scene_sdf(), d_safe=d_safe)(q)
     assert torch.isfinite(cost_v).all() and torch.isfinite(grad_v).all()
     assert cost_v.shape == cost_a.shape == (2,)
+    # Reference: the hinge-squared cost of SPEC section 3 written out in numpy on the
+    # scene's closed-form SDF at the spheres' centres.
+    c = robot.sphere_centers(q.double()).numpy()
+    r = robot.sphere_radii.double().numpy()
+    phi = _scene_closed_form(c)
+    h = np.maximum(d_safe - phi + r, 0.0)
+    ref = (h**2).sum((-1, -2))
+    assert (ref > 1e-3).all()  # the base spheres sit on the table: a non-trivial cost
+    np.testing.assert_allclose(cost_a.double().numpy(), ref, rtol=1e-5)
+    # The ESDF is exact to the occupied voxel centres / sites: |phi_esdf - phi| < VS in
+    # the band, so each hinge moves by at most VS and its square by VS (2 h + VS).
+    phi_v = esdf.distance(torch.as_tensor(c))[0].numpy()
+    in_band = np.abs(phi) < BAND - VS
+    assert in_band.sum() > 50 and np.abs(phi_v - phi)[in_band].max() < VS
+    active = d_safe - phi + r > -VS  # spheres whose hinge can be positive on the ESDF
+    bound = (VS * (2 * h + VS) * active).sum((-1, -2))
+    assert (np.abs(cost_v.double().numpy() - ref) <= bound).all()
     with torch.inference_mode():
         value, grad = esdf.distance(robot.sphere_centers(q))
     assert value.shape == (2, 4, robot.n_spheres) and grad.shape == (2, 4, robot.n_spheres, 3)
+
+
+def test_prepare_builds_the_query_tables_once():
+    e = VoxelESDF(torch.linspace(-0.1, 0.1, 6 * 5 * 7).reshape(6, 5, 7), (0.1, -0.2, 0.3), 0.05, band=0.1)
+    P = torch.rand(50, 3, generator=torch.Generator().manual_seed(2)) * 0.3 + torch.tensor([0.1, -0.2, 0.3])
+    before = e.distance(P)
+    for dtype in (torch.float32, torch.float64):
+        e.prepare(dtype, "cpu")
+        tables = e._tables(dtype, torch.device("cpu"))
+        e.prepare(dtype)  # the values' device by default; built once
+        assert e._tables(dtype, torch.device("cpu")) is tables
+    for x, y in zip(before, e.distance(P)):
+        assert torch.equal(x, y)
+    with pytest.raises(ValueError, match="dtype"):
+        e.prepare(torch.int32)
 
 
 def test_empty_cloud_is_an_empty_world_and_guidance_is_the_identity():

@@ -4,7 +4,7 @@ All fields take ``points [..., 3]`` (world frame, metres) and return
 ``(dist [...], grad [..., 3])``, positive in free space (SPEC section 2).
 """
 
-from nudge.world.base import SDF
+from nudge.world.base import SDF, EmptyWorld
 from nudge.world.compose import Transform, Union
 from nudge.world.perception import (
     DepthFilter,
@@ -13,18 +13,12 @@ from nudge.world.perception import (
     depth_to_points,
     self_filter,
 )
-from nudge.world.per_row import BoxPerRow
-from nudge.world.primitives import Box, Capsule, Cylinder, HalfSpace, Sphere
+from nudge.world.primitives import Box, Capsule, Cylinder, HalfSpace, Primitive, Sphere
 from nudge.world.render import look_at, render_depth
-from nudge.world.service import (
-    DepthSender,
-    EsdfClient,
-    EsdfServer,
-    LiveWorld,
-    NoGuidance,
-)
+from nudge.world.service import DepthSender, EsdfClient, EsdfServer, LiveWorld, Snapshot
+from nudge.world.surface import Patch
 from nudge.world.voxel import VoxelESDF
 
-__all__ = ["SDF", "BoxPerRow", "Sphere", "Box", "Capsule", "Cylinder", "HalfSpace", "Union", "Transform",
-    "VoxelESDF", "PinholeIntrinsics", "DepthFilter", "DepthFrame", "depth_to_points", "self_filter",
-    "EsdfServer", "EsdfClient", "DepthSender", "LiveWorld", "NoGuidance", "look_at", "render_depth"]
+__all__ = ["SDF", "EmptyWorld", "Primitive", "Patch", "Sphere", "Box", "Capsule", "Cylinder", "HalfSpace",
+    "Union", "Transform", "VoxelESDF", "PinholeIntrinsics", "DepthFilter", "DepthFrame", "depth_to_points",
+    "self_filter", "EsdfServer", "EsdfClient", "DepthSender", "LiveWorld", "Snapshot", "look_at", "render_depth"]

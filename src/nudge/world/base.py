@@ -1,4 +1,4 @@
-"""The signed-distance-field protocol every world model implements.
+"""The signed-distance-field protocol every world model implements, and the empty world.
 
 Convention (SPEC section 2): ``phi(p) > 0`` in free space, ``< 0`` inside an
 obstacle, ``|phi|`` is the Euclidean distance to the nearest surface, and the
@@ -11,7 +11,7 @@ from typing import Protocol, runtime_checkable
 
 import torch
 
-__all__ = ["SDF"]
+__all__ = ["SDF", "EmptyWorld"]
 
 
 @runtime_checkable
@@ -31,3 +31,33 @@ class SDF(Protocol):
     def is_empty(self) -> bool: ...
 
     def distance(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+
+class EmptyWorld:
+    """A world without obstacles (SDF protocol): ``dist = +inf`` and ``grad = 0``
+    everywhere, ``is_empty`` True, so a guide returns the identity and reports
+    "empty world".
+
+    It is what the live ESDF service hands the policy when it has no usable map
+    (nothing received yet, server down or stalled, clock skew, malformed data);
+    ``reason`` says why ('' for a world that is simply empty).
+
+    ``distance(points [..., 3]) -> (dist [...] = +inf, grad [..., 3] = 0)`` in the dtype
+    and on the device of ``points`` (not validated: nothing is read from them).
+    """
+
+    __slots__ = ("reason",)
+
+    def __init__(self, reason: str = "") -> None:
+        self.reason = str(reason)
+
+    @property
+    def is_empty(self) -> bool:
+        return True
+
+    def distance(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        dist = torch.full(points.shape[:-1], float("inf"), dtype=points.dtype, device=points.device)
+        return dist, torch.zeros_like(points)
+
+    def __repr__(self) -> str:
+        return f"EmptyWorld({self.reason!r})"

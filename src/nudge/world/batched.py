@@ -18,16 +18,16 @@ reductions over dim ``-2`` are the same sequence per row, but the stacked ``addm
 
 from __future__ import annotations
 
+import functools
 from typing import Iterable, Sequence
 
 import torch
 
-from nudge._consts import build_constants
+from nudge._consts import ConstCache
 
 __all__ = ["ParamCache", "RigidPose", "Batch", "select_min", "columns_to_rows", "box_core"]
 
 _F64 = torch.float64
-_CPU = torch.device("cpu")
 # Per-dtype "zero" scale: squares stay normal numbers, and it vanishes next to any
 # realistic coordinate.
 _EPS = {torch.float32: 1e-18, torch.float64: 1e-150}
@@ -37,10 +37,10 @@ class ParamCache:
     """Float64 master copies of tensors plus their casts per ``(dtype, device)``.
 
     Tensors whose index is in ``eps_scaled`` are multiplied by the dtype's ``eps``.
-    Casts are made outside inference mode (an SDF first queried inside
-    ``torch.inference_mode()`` still composes with autograd later); CPU float32 and
-    float64 are filled eagerly, so compiled CPU code never takes the miss path.
-    ``k`` is ``None`` for one shape's parameters, ``K`` for :meth:`stack`'s.
+    The casts live in a :class:`~nudge._consts.ConstCache`: made outside inference mode
+    (an SDF first queried inside ``torch.inference_mode()`` still composes with autograd
+    later), CPU float32 and float64 filled eagerly, so compiled CPU code never takes the
+    miss path. ``k`` is ``None`` for one shape's parameters, ``K`` for :meth:`stack`'s.
     """
 
     def __init__(
@@ -51,9 +51,8 @@ class ParamCache:
         self.k = k
         self._master = tuple(t.contiguous() for t in tensors)
         self._eps_scaled = frozenset(eps_scaled)
-        self._cache: dict[tuple[torch.dtype, torch.device], tuple[torch.Tensor, ...]] = {}
-        for dt in _EPS:
-            self.get(dt, _CPU)
+        self._casts: ConstCache[tuple[torch.Tensor, ...]] = ConstCache(
+            functools.partial(_cast, self._master, self._eps_scaled))
 
     @classmethod
     def stack(cls, caches: Sequence[ParamCache], rows: Sequence[bool]) -> ParamCache:
@@ -67,14 +66,18 @@ class ParamCache:
         return cls(*masters, eps_scaled=caches[0]._eps_scaled, k=len(caches))
 
     def get(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, ...]:
-        hit = self._cache.get((dtype, device))
-        if hit is None:
-            hit = build_constants(lambda: tuple(
-                (t * _EPS[dtype] if i in self._eps_scaled else t).to(device, dtype, copy=True)
-                for i, t in enumerate(self._master)
-            ))
-            self._cache[(dtype, device)] = hit
-        return hit
+        """The tensors cast to ``dtype`` on ``device`` (a ``torch.device``)."""
+        return self._casts(dtype, device)
+
+
+def _cast(
+    master: tuple[torch.Tensor, ...], eps_scaled: frozenset[int], dtype: torch.dtype, device: torch.device
+) -> tuple[torch.Tensor, ...]:
+    """``ParamCache``'s casts: each master in ``dtype`` on ``device``, times ``eps`` if scaled."""
+    return tuple(
+        (t * _EPS[dtype] if i in eps_scaled else t).to(device, dtype, copy=True)
+        for i, t in enumerate(master)
+    )
 
 
 def affine(c: torch.Tensor, M: torch.Tensor, P: torch.Tensor, k: int | None) -> torch.Tensor:

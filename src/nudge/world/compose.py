@@ -15,20 +15,19 @@ from nudge.world.base import SDF
 from nudge.world.batched import Batch, RigidPose, columns_to_rows, select_min
 from nudge.world.primitives import (
     AnalyticSDF,
-    Box,
-    Capsule,
-    Cylinder,
-    HalfSpace,
-    Sphere,
+    Primitive,
     check_rotation,
     param_f64,
     query_columns,
 )
+from nudge.world.surface import Patch, patches_of
 
 __all__ = ["Union", "Transform"]
 
-# Exactly these classes (not subclasses, which may override the math) are batched.
-_BATCHED = (Sphere, Box, Capsule, Cylinder, HalfSpace)
+
+def _batchable(sdf: object) -> bool:
+    """A primitive whose own class declares ``batchable = True`` (``Primitive`` doc)."""
+    return isinstance(sdf, Primitive) and type(sdf).batchable
 
 
 def _check_sdf(sdf: object, name: str) -> SDF:
@@ -72,9 +71,11 @@ class Union(AnalyticSDF):
     of empty fields is empty: ``dist = +inf``, ``grad = 0``, ``is_empty`` True.
 
     Speed: nested ``Union`` children are inlined (same min, same first-child order),
-    and the plain primitives of one class (``Sphere``, ``Box``, ...; not subclasses,
-    not ``Transform``-wrapped ones) are evaluated together, one K-stacked pass of the
-    class's own code (``batched.Batch``): a union of several boxes costs about one box.
+    and the children of one batchable primitive class (``Sphere``, ``Box``, ..., any
+    class whose body says ``batchable = True``, see :class:`~nudge.world.Primitive`;
+    not subclasses that do not, not ``Transform``-wrapped ones) are evaluated together,
+    one K-stacked pass of the class's own code (``batched.Batch``): a union of several
+    boxes costs about one box.
     Their rows then enter the min in ``sdfs`` order, so ties still go to the first
     child in the user's order. A batched child's distance can differ from its own
     ``distance()`` in the last bit (the stacked matrix product may round differently),
@@ -91,7 +92,7 @@ class Union(AnalyticSDF):
         flat = tuple(_flatten(self.sdfs))
         members: dict[type, list[SDF]] = {}
         for s in flat:
-            if type(s) in _BATCHED:
+            if _batchable(s):
                 members.setdefault(type(s), []).append(s)
         batches = {kind: Batch(ms) for kind, ms in members.items() if len(ms) > 1}
         # Per flattened child: (source, row in it, may be empty: anything but a primitive).
@@ -100,7 +101,7 @@ class Union(AnalyticSDF):
         for s in flat:
             batch = batches.get(type(s))
             if batch is None:
-                self._entries.append((s, 0, type(s) not in _BATCHED))
+                self._entries.append((s, 0, not _batchable(s)))
             else:
                 self._entries.append((batch, used[type(s)], False))
                 used[type(s)] += 1
@@ -116,7 +117,7 @@ class Union(AnalyticSDF):
             return _Plan(kept[0][0], (), ())
         sources = tuple(dict.fromkeys(src for src, _ in kept))
         rows = tuple(
-            (sources.index(src), row, isinstance(src, Batch) or type(src) in _BATCHED)
+            (sources.index(src), row, isinstance(src, Batch) or _batchable(src))
             for src, row in kept
         )
         return _Plan(None, sources, rows)
@@ -141,6 +142,10 @@ class Union(AnalyticSDF):
         out = [_query_source(src, P) for src in plan.sources]
         dist, G = select_min((*out[i][k], finite) for i, k, finite in plan.rows)
         return dist, columns_to_rows(G) if rows else G
+
+    def patches(self) -> list[Patch]:
+        """The children's surfaces (``nudge.world.surface``); ValueError if one has none."""
+        return [patch for s in self.sdfs for patch in patches_of(s)]
 
     def __repr__(self) -> str:
         return f"Union([{', '.join(repr(s) for s in self.sdfs)}])"
@@ -182,6 +187,10 @@ class Transform(AnalyticSDF):
     def _query(self, P: torch.Tensor, rows: bool) -> tuple[torch.Tensor, torch.Tensor]:
         dist, G_local = query_columns(self.sdf, self._pose.to_local(P), False)
         return dist, self._pose.to_world(G_local, rows)
+
+    def patches(self) -> list[Patch]:
+        """The wrapped field's surface moved by ``T_world_local``."""
+        return [patch.moved(self.T_world_local) for patch in patches_of(self.sdf)]
 
     def __repr__(self) -> str:
         return f"Transform({self.sdf!r}, T_world_local={self.T_world_local.tolist()})"

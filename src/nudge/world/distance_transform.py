@@ -21,9 +21,12 @@ bounds that contain every ``in_band`` voxel. Points outside the grid are ignored
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
+
+from nudge._consts import build_constants
 
 __all__ = ["edt_band", "splat_band", "voxelize"]
 
@@ -110,19 +113,18 @@ def _edt_box(flat: torch.Tensor, shape: tuple[int, int, int], R: int, cap: int, 
     return at.permute(1, 2, 0)
 
 
-_STENCILS: dict[tuple[float, str], tuple[torch.Tensor, torch.Tensor]] = {}
-
-
+@functools.lru_cache(maxsize=16)
 def _stencil(radius: float, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
-    """Integer offsets ``[K, 3]`` with ``|o| <= radius`` (voxels) and their float32 copy."""
-    key = (radius, str(device))
-    if key not in _STENCILS:
+    """Integer offsets ``[K, 3]`` with ``|o| <= radius`` (voxels) and their float32 copy
+    (cached per radius and device; built outside inference mode)."""
+    def build() -> tuple[torch.Tensor, torch.Tensor]:
         R = int(math.ceil(radius))
         r = torch.arange(-R, R + 1)
         o = torch.stack(torch.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
         o = o[(o * o).sum(-1) <= radius * radius]
-        _STENCILS[key] = (o.to(device), o.to(device, torch.float32))
-    return _STENCILS[key]
+        return o.to(device), o.to(device, torch.float32)
+
+    return build_constants(build)
 
 
 def splat_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, int], voxel_size: float,

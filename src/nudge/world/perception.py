@@ -20,12 +20,15 @@ upstream. Depth in millimetres and implausible intrinsics are caught by range ch
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+
+from nudge._consts import build_constants
 
 __all__ = [
     "DepthFilter",
@@ -244,28 +247,23 @@ def dense_points(frame: DepthFrame, z: torch.Tensor, valid: torch.Tensor, stride
     (no compaction: the voxelizer drops NaN rows for free)."""
     K = frame.intrinsics
     T = _check_T(frame.T_world_camera).to(z.device, torch.float32)
-    rays = _rays(K, stride, z.shape, z.device)  # [h, w, 3], z component 1
+    rays = _rays(K, stride, tuple(z.shape), z.device)  # [h, w, 3], z component 1
     zn = torch.where(valid, z.to(torch.float32), float("nan"))
     p_cam = (rays * zn.unsqueeze(-1)).view(-1, 3)
     return p_cam @ T[:3, :3].T + T[:3, 3]
 
 
-_RAYS: dict[tuple, torch.Tensor] = {}
-
-
-def _rays(K: PinholeIntrinsics, stride: int, hw: tuple[int, int], device) -> torch.Tensor:
-    """Camera-frame rays ``[h, w, 3]`` with unit z of the strided pixels (cached)."""
-    key = (K, stride, tuple(hw), str(device))
-    r = _RAYS.get(key)
-    if r is None:
-        if len(_RAYS) > 16:
-            _RAYS.clear()
+@functools.lru_cache(maxsize=16)
+def _rays(K: PinholeIntrinsics, stride: int, hw: tuple[int, int], device: torch.device) -> torch.Tensor:
+    """Camera-frame rays ``[h, w, 3]`` with unit z of the strided pixels (cached per
+    intrinsics, stride, size and device; built outside inference mode)."""
+    def build() -> torch.Tensor:
         v = torch.arange(hw[0], dtype=torch.float32, device=device) * stride
         u = torch.arange(hw[1], dtype=torch.float32, device=device) * stride
         vv, uu = torch.meshgrid(v, u, indexing="ij")
-        r = torch.stack(((uu - K.cx) / K.fx, (vv - K.cy) / K.fy, torch.ones_like(uu)), -1)
-        _RAYS[key] = r
-    return r
+        return torch.stack(((uu - K.cx) / K.fx, (vv - K.cy) / K.fy, torch.ones_like(uu)), -1)
+
+    return build_constants(build)
 
 
 def self_filter(points: torch.Tensor, robot, q: torch.Tensor, T_world_base: torch.Tensor | None = None,

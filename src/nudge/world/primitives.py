@@ -21,17 +21,21 @@ it runs under ``torch.inference_mode()`` and ``torch.compile``. Rotations are
 
 Each class's math is its ``_eval`` staticmethod, written for one shape or K stacked
 shapes of the class (:mod:`nudge.world.batched`): ``Union`` evaluates all its boxes
-(spheres, ...) with the very same code in one pass.
+(spheres, ...) with the very same code in one pass, for every class that says so with
+``batchable = True`` (see :class:`Primitive`, the base to subclass for a new
+primitive). Each class also describes its surface for figures (``patches()``, see
+:mod:`nudge.world.surface`).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import ClassVar, Sequence
 
 import torch
 
 from nudge._checks import check_finite, check_tensor, is_compiling
+from nudge.rotations import quaternion_to_matrix
 from nudge.world.batched import (
     _EPS,
     IDENTITY,
@@ -41,8 +45,9 @@ from nudge.world.batched import (
     box_core,
     length,
 )
+from nudge.world.surface import Patch, box_faces, segment_spheres, sphere_grid
 
-__all__ = ["Sphere", "Box", "Capsule", "Cylinder", "HalfSpace"]
+__all__ = ["Primitive", "Sphere", "Box", "Capsule", "Cylinder", "HalfSpace"]
 
 _F64 = torch.float64
 _CPU = torch.device("cpu")
@@ -105,18 +110,9 @@ def rotation_from(rotation: object, name: str = "rotation") -> torch.Tensor:
         return torch.eye(3, dtype=_F64)
     if torch.as_tensor(rotation).numel() == 4:
         q = param_f64(rotation, name, (4,))
-        n = float(torch.linalg.vector_norm(q))
-        if n < 1e-12:
+        if float(torch.linalg.vector_norm(q)) < 1e-12:
             raise ValueError(f"{name} quaternion (wxyz) must be non-zero, got {q.tolist()}")
-        w, x, y, z = (q / n).tolist()
-        return torch.tensor(
-            [
-                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-            ],
-            dtype=_F64,
-        )
+        return quaternion_to_matrix(q)
     R = param_f64(rotation, name, (3, 3))
     check_rotation(R, name)
     return R
@@ -168,16 +164,45 @@ def query_columns(sdf: object, P: torch.Tensor, rows: bool) -> tuple[torch.Tenso
     return dist, grad if rows else grad.T
 
 
-class _Primitive(AnalyticSDF):
-    """A primitive whose math is the K-generic ``_eval(P, pose, params) -> (dist
-    [..., 1, N], G [..., 3, N])`` (``G`` in ``pose``'s frame), here for one shape;
-    ``batched.Batch`` runs it on K stacked ones. ``_pose`` maps world to the shape's
-    frame (``IDENTITY`` where ``_eval`` does its own affine map); ``_STACK`` flags the
-    ``_p`` tensors that are ``addmm`` operands (concatenated, not stacked)."""
+class Primitive(AnalyticSDF):
+    """Base of the analytic primitives, and the one to subclass for a new one.
 
+    A primitive's math is the staticmethod ``_eval(P, pose, params) -> (dist [..., 1, N],
+    G [..., 3, N])`` (``G`` in ``pose``'s frame), written for one shape (``P [3, N]``
+    columns, ``params`` one shape's :class:`~nudge.world.batched.ParamCache`) and, with
+    per-point vectors along dim ``-2`` and reductions over ``-2`` with ``keepdim``, for
+    K stacked shapes too (results ``[K, 1, N]`` / ``[K, 3, N]``). Each instance sets
+
+    - ``_pose``: a :class:`~nudge.world.batched.RigidPose` mapping world points into the
+      shape's frame (``IDENTITY``, the default, where ``_eval`` does its own affine map);
+    - ``_p``: a :class:`~nudge.world.batched.ParamCache` of its float64 parameters;
+
+    and the class sets ``_STACK``, one flag per ``_p`` tensor: True for ``addmm``
+    operands (concatenated when stacked: ``[m, 3] -> [K m, 3]``), False for the rest
+    (stacked on a new leading dim: ``[3, 1] -> [K, 3, 1]``).
+
+    ``batchable`` (a class attribute) says whether :class:`~nudge.world.Union` may
+    evaluate all its children of exactly this class in one K-stacked pass of ``_eval``
+    (:class:`~nudge.world.batched.Batch`) and may trust their gradients to be finite
+    and their ``is_empty`` to stay False. It is never inherited: a class is batchable
+    only if its own body says ``batchable = True`` (a subclass may change the math,
+    so a subclass of ``Box`` is queried on its own until it declares otherwise).
+
+    ``patches() -> list[Patch]`` describes the surface for figures
+    (:mod:`nudge.world.surface`); a primitive without it can still be queried, only
+    :func:`nudge.viz.draw_world` cannot draw it. Adding a primitive needs nothing
+    else: no registry in ``Union`` and none in the drawing code.
+    """
+
+    batchable: ClassVar[bool] = False
     _pose: RigidPose = IDENTITY
     _p: ParamCache
-    _STACK: tuple[bool, ...] = ()
+    _STACK: ClassVar[tuple[bool, ...]] = ()
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        if "batchable" not in cls.__dict__:
+            cls.batchable = False  # never inherited (class doc)
 
     def _query(self, P: torch.Tensor, rows: bool) -> tuple[torch.Tensor, torch.Tensor]:
         dist, G = self._eval(P, self._pose, self._p)
@@ -190,13 +215,14 @@ class _Primitive(AnalyticSDF):
         raise NotImplementedError
 
 
-class Sphere(_Primitive):
+class Sphere(Primitive):
     """Solid ball: ``phi(p) = |p - c| - r``, ``grad = (p - c) / |p - c|``.
 
     Undefined gradient: at the exact centre ``grad = +z`` (``p - c + eps e_z`` is
     normalised, see the module notes).
     """
 
+    batchable = True
     _STACK = (False, False)
 
     def __init__(self, center: Sequence[float] | torch.Tensor, radius: float) -> None:
@@ -215,11 +241,14 @@ class Sphere(_Primitive):
         n = length(D)
         return n - r, D / n.clamp_min(_EPS[P.dtype])
 
+    def patches(self) -> list[Patch]:
+        return [Patch("grid", sphere_grid(self.center, self.radius, 16))]
+
     def __repr__(self) -> str:
         return f"Sphere(center={self.center.tolist()}, radius={self.radius})"
 
 
-class Box(_Primitive):
+class Box(Primitive):
     """Solid oriented box: centre ``t``, ``half_extents h``, ``rotation = R_world_box``.
 
     In the box frame ``q = |p| - h``. Outside: ``phi = |max(q, 0)|``, gradient
@@ -232,6 +261,7 @@ class Box(_Primitive):
     a cube gets ``R (1, 1, 1) / sqrt(3)``, of a box with one shortest side ``R e_k``.
     """
 
+    batchable = True
     _STACK = (False,)
 
     def __init__(
@@ -255,6 +285,9 @@ class Box(_Primitive):
         dist, G = box_core(PL.abs() - h)
         return dist, torch.copysign(G, PL)
 
+    def patches(self) -> list[Patch]:
+        return [Patch("faces", box_faces(self.center, self.half_extents, self.rotation))]
+
     def __repr__(self) -> str:
         return (
             f"Box(center={self.center.tolist()}, half_extents={self.half_extents.tolist()}, "
@@ -262,7 +295,7 @@ class Box(_Primitive):
         )
 
 
-class Capsule(_Primitive):
+class Capsule(Primitive):
     """Solid capsule: all points within ``radius`` of the segment ``a -> b``.
 
     With ``u = b - a``, ``s = clamp((p - a).u / |u|^2, 0, 1)`` and the closest segment
@@ -274,6 +307,7 @@ class Capsule(_Primitive):
     z-aligned capsule; ``+z`` if ``a == b``).
     """
 
+    batchable = True
     _STACK = (True, True, False, False, False)
 
     def __init__(
@@ -305,11 +339,14 @@ class Capsule(_Primitive):
         n = length(D)
         return n - r, D / n.clamp_min(_EPS[P.dtype])
 
+    def patches(self) -> list[Patch]:
+        return segment_spheres(self.a, self.b, self.radius)
+
     def __repr__(self) -> str:
         return f"Capsule(a={self.a.tolist()}, b={self.b.tolist()}, radius={self.radius})"
 
 
-class Cylinder(_Primitive):
+class Cylinder(Primitive):
     """Solid finite capped cylinder around ``axis`` through ``center``.
 
     Local frame: ``z = axis``, ``x = e_perp`` (world axis least aligned with ``axis``,
@@ -323,6 +360,7 @@ class Cylinder(_Primitive):
     (``p_xy + eps e_x`` is normalised); ``sign(0) = +``.
     """
 
+    batchable = True
     _STACK = (False, False)
 
     def __init__(
@@ -354,6 +392,10 @@ class Cylinder(_Primitive):
         g_xy = XY * (G2[..., :1, :] / rho.clamp_min(_EPS[P.dtype]))
         return dist, torch.cat([g_xy, torch.copysign(G2[..., 1:, :], z)], -2)
 
+    def patches(self) -> list[Patch]:
+        h = self.half_height * self.axis
+        return segment_spheres(self.center - h, self.center + h, self.radius)
+
     def __repr__(self) -> str:
         return (
             f"Cylinder(center={self.center.tolist()}, radius={self.radius}, "
@@ -361,13 +403,14 @@ class Cylinder(_Primitive):
         )
 
 
-class HalfSpace(_Primitive):
+class HalfSpace(Primitive):
     """Solid half-space ``{p : n.p < offset}``; free where ``n`` points.
 
     ``phi = n.p - offset`` with ``n`` normalised first (``offset`` is the plane's signed
     distance from the origin along the unit normal); ``grad = n`` everywhere.
     """
 
+    batchable = True
     _STACK = (True, True, False)
 
     def __init__(self, normal: Sequence[float] | torch.Tensor, offset: float) -> None:
@@ -388,6 +431,9 @@ class HalfSpace(_Primitive):
         if rows:  # a contiguous copy of the normal beats an mm
             G = self._p.get(P.dtype, P.device)[0].expand(P.shape[1], 3).contiguous()
         return dist, G
+
+    def patches(self) -> list[Patch]:
+        return []  # unbounded: a figure's floor shows it well enough
 
     def __repr__(self) -> str:
         return f"HalfSpace(normal={self.normal.tolist()}, offset={self.offset})"

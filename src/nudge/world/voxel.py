@@ -39,6 +39,7 @@ continuous. ``oob="raise"`` raises ``ValueError`` for any point outside the grid
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -46,7 +47,7 @@ from pathlib import Path
 import torch
 
 from nudge._checks import check_tensor, is_compiling
-from nudge._consts import build_constants
+from nudge._consts import ConstCache
 from nudge.world.distance_transform import edt_band, splat_band
 from nudge.world.primitives import check_points
 
@@ -114,6 +115,30 @@ def _distance(method: str, points, origin, shape, voxel_size, band):
     return (edt_band if method == "edt" else splat_band)(points, origin, shape, voxel_size, band)
 
 
+def _build_tables(values: torch.Tensor, origin: tuple[float, float, float], voxel_size: float, band: float,
+                  dtype: torch.dtype, device: torch.device):
+    """The query tables of :meth:`VoxelESDF.prepare` (built by ``ConstCache``, outside inference mode)."""
+    nx, ny, nz = values.shape
+    pad = torch.nn.functional.pad(values.to(device, dtype)[None, None], (2, 2, 2, 2, 2, 2),
+                                  value=band)
+    flat = pad.reshape(-1)
+    py, pz = ny + 4, nz + 4
+    inv = 1.0 / voxel_size
+    # Padded index: u = (p - origin) / voxel - 0.5 + 2 = A p + off.
+    A = torch.eye(3, dtype=dtype, device=device) * inv
+    off = (torch.tensor(origin, dtype=dtype, device=device) * -inv + 1.5).view(3, 1)
+    # Largest index below the last padded centre, in the query dtype: floor() <= n + 2.
+    top = torch.tensor([nx + 3, ny + 3, nz + 3], dtype=dtype, device=device)
+    hi = torch.nextafter(top, torch.zeros_like(top)).view(3, 1)
+    idx_dt = torch.float64 if flat.numel() >= 2**24 else dtype  # exact integer arithmetic
+    # Corner row 4 cx + 2 cy + cz: the strides, plus the corner's flat offset.
+    strides = torch.tensor([py * pz, pz, 1], dtype=idx_dt, device=device).expand(8, 3).contiguous()
+    corners = torch.tensor([a * py * pz + b * pz + c for a in (0, 1) for b in (0, 1) for c in (0, 1)],
+                           device=device, dtype=idx_dt).view(8, 1)
+    idx_int = torch.int32 if flat.numel() < 2**31 else torch.int64
+    return (flat, torch.tensor(inv, dtype=dtype, device=device), A, off, hi, strides, corners, idx_int)
+
+
 class VoxelESDF:
     """Signed distance on a voxel grid (module doc): the SDF protocol over a snapshot.
 
@@ -150,8 +175,9 @@ class VoxelESDF:
         self.values, self.origin, self.voxel_size, self.band = values, origin, voxel_size, band
         self.stamp, self.oob = stamp, oob
         self._empty: bool | None = None
-        self._cache: dict[tuple[torch.dtype, torch.device], tuple] = {}
-        self._last: tuple | None = None
+        # Per (dtype, device), on demand. The builder holds the values, not self: no
+        # reference cycle, so a dropped snapshot is freed at once.
+        self._tables = ConstCache(functools.partial(_build_tables, values, origin, voxel_size, band), eager=False)
 
     @classmethod
     def _trusted(cls, values, origin, voxel_size, band, stamp) -> VoxelESDF:
@@ -235,41 +261,22 @@ class VoxelESDF:
               * self.voxel_size for a, n in enumerate(self.shape)]
         return torch.stack(torch.meshgrid(*ax, indexing="ij"), -1)
 
-    def _consts(self, dtype: torch.dtype, device: torch.device):
-        """Per (dtype, device): the grid padded by two layers of ``+band`` (flattened),
-        the affine map to padded centre indices, the upper clamp bound, strides and
-        corner offsets. The last pair used is kept for a lookup-free hot path."""
-        last = self._last
-        if last is not None and last[0] == dtype and last[1] == device:
-            return last[2]
-        key = (dtype, device)
-        c = self._cache.get(key)
-        if c is None:
-            c = self._cache[key] = build_constants(lambda: self._build_consts(dtype, device))
-        self._last = (dtype, device, c)
-        return c
+    def prepare(self, dtype: torch.dtype = torch.float32, device: torch.device | str | None = None) -> None:
+        """Build the query tables for points of ``dtype`` on ``device`` (default: the
+        values' device) now, so the first :meth:`distance` in that dtype and on that
+        device costs no more than any other.
 
-    def _build_consts(self, dtype: torch.dtype, device: torch.device):
-        """What :meth:`_consts` caches (built outside inference mode, see ``nudge._consts``)."""
-        nx, ny, nz = self.shape
-        pad = torch.nn.functional.pad(self.values.to(device, dtype)[None, None], (2, 2, 2, 2, 2, 2),
-                                      value=self.band)
-        flat = pad.reshape(-1)
-        py, pz = ny + 4, nz + 4
-        inv = 1.0 / self.voxel_size
-        # Padded index: u = (p - origin) / voxel - 0.5 + 2 = A p + off.
-        A = torch.eye(3, dtype=dtype, device=device) * inv
-        off = (torch.tensor(self.origin, dtype=dtype, device=device) * -inv + 1.5).view(3, 1)
-        # Largest index below the last padded centre, in the query dtype: floor() <= n + 2.
-        top = torch.tensor([nx + 3, ny + 3, nz + 3], dtype=dtype, device=device)
-        hi = torch.nextafter(top, torch.zeros_like(top)).view(3, 1)
-        idx_dt = torch.float64 if flat.numel() >= 2**24 else dtype  # exact integer arithmetic
-        # Corner row 4 cx + 2 cy + cz: the strides, plus the corner's flat offset.
-        strides = torch.tensor([py * pz, pz, 1], dtype=idx_dt, device=device).expand(8, 3).contiguous()
-        corners = torch.tensor([a * py * pz + b * pz + c for a in (0, 1) for b in (0, 1) for c in (0, 1)],
-                               device=device, dtype=idx_dt).view(8, 1)
-        idx_int = torch.int32 if flat.numel() < 2**31 else torch.int64
-        return (flat, torch.tensor(inv, dtype=dtype, device=device), A, off, hi, strides, corners, idx_int)
+        The tables (built once per ``(dtype, device)`` and kept with the snapshot) are
+        the grid padded by two layers of ``+band`` and flattened, the affine map from
+        points to padded centre indices, the upper clamp bound, the strides and the
+        corner offsets. Call it off the control loop, e.g. where a new map arrives.
+        """
+        if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+            raise ValueError(f"dtype must be a floating torch dtype, got {dtype!r}")
+        dev = self.values.device if device is None else torch.device(device)
+        if dev.type == "cuda" and dev.index is None:  # queries come with the index ("cuda:0")
+            dev = torch.device("cuda", torch.cuda.current_device())
+        self._tables(dtype, dev)
 
     def distance(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``points [..., 3]`` (world, metres) -> ``(dist [...], grad [..., 3])``, same dtype/device.
@@ -287,7 +294,7 @@ class VoxelESDF:
         """
         shape = check_points(points).shape
         P = points.reshape(-1, 3)
-        consts = self._consts(P.dtype, P.device)
+        consts = self._tables(P.dtype, P.device)
         if self.oob == "raise":
             u = (P - torch.tensor(self.origin, dtype=P.dtype, device=P.device)) * consts[1]
             bad = ((u < 0) | (u > torch.tensor(self.shape, dtype=P.dtype, device=P.device))).any(-1)

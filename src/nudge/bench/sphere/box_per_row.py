@@ -1,11 +1,13 @@
-"""One obstacle per batch row: many independent scenes evaluated in one pass.
+"""One obstacle per batch row: the sphere benchmark's episodes evaluated in one pass.
 
-Benchmarks roll out ``E`` episodes together, each with its own obstacle; the guide
-then sees chunks ``[E, H, n_q]`` whose sphere centres ``[E, H, S, 3]`` must each be
-measured against *their own* episode's box. :class:`BoxPerRow` holds ``E`` axis-aligned
-boxes and answers ``distance(points [E, ..., 3])`` row by row in one vectorised pass
-(the box math is :func:`nudge.world.batched.box_core`, shared with :class:`~nudge.world.Box`).
-"""
+The sphere benchmark rolls out ``E`` episodes together, each with its own box; the
+guide then sees chunks ``[E, H, n_q]`` whose sphere centres ``[E, H, S, 3]`` must each
+be measured against *their own* episode's box. :class:`BoxPerRow` holds ``E``
+axis-aligned boxes and answers ``distance(points [E, ..., 3])`` row by row in one
+vectorised pass (the box math is :func:`nudge.world.batched.box_core`, shared with
+:class:`~nudge.world.Box`). It is not a world model: its points must lead with the
+episode dimension, which the SDF protocol (any ``[..., 3]``) does not ask, so it lives
+with the benchmark, not in :mod:`nudge.world`."""
 
 from __future__ import annotations
 

@@ -12,8 +12,7 @@ import torch
 
 import nudge
 from nudge.baselines import PostProjection, SafetyFilter, omniguide_style
-from nudge.world import BoxPerRow
-
+from .box_per_row import BoxPerRow
 from .policy import SpherePolicy
 from .task import Episodes
 
