@@ -3,18 +3,30 @@
 from __future__ import annotations
 
 import pytest
+import torch
+import yaml
 
 import nudge
 from nudge.robot.spheres import Payload, CollisionSphere, load_spheres, parse_spheres, save_spheres
-from tests.conftest import REFERENCE
+from tests._reference import ASSETS, ReferenceRobot, read_spheres
+from tests.conftest import REFERENCE, random_q
 
 
 @pytest.mark.skipif(not (REFERENCE / "franka.yml").is_file(), reason="shared reference absent")
-def test_curobo_robot_config_loads_as_is():
+def test_curobo_robot_config_loads_as_is(gen):
+    """cuRobo's franka.yml (robot_cfg/kinematics/collision_spheres) read as the file says."""
+    links, centres, radii = read_spheres(REFERENCE / "franka.yml")
+    assert len(links) == 61
     spheres = load_spheres(REFERENCE / "franka.yml")
-    assert len(spheres) == 61
+    assert [s.link for s in spheres] == links
+    torch.testing.assert_close(torch.tensor([s.center for s in spheres], dtype=torch.float64), centres, rtol=0, atol=0)
+    torch.testing.assert_close(torch.tensor([s.radius for s in spheres], dtype=torch.float64), radii, rtol=0, atol=0)
     robot = nudge.load_robot("panda", spheres=REFERENCE / "franka.yml")
-    assert robot.n_spheres == 61 and set(robot.sphere_links) <= set(robot.link_names)
+    assert robot.n_spheres == 61 and robot.sphere_links == links
+    # Placed on the arm: against the reference chain carrying the same file's spheres.
+    ref = ReferenceRobot(ASSETS / "panda" / "panda.urdf", REFERENCE / "franka.yml", {"panda_finger_joint1": 0.04})
+    q = random_q(robot, 16, gen)
+    torch.testing.assert_close(robot.sphere_centers(q), ref.sphere_centers(q), rtol=0, atol=1e-12)
 
 
 def test_save_load_roundtrip_and_layouts(tmp_path):
@@ -52,13 +64,23 @@ def test_payload_attaches_at_an_offset():
 
 
 @pytest.mark.parametrize("name", nudge.builtin_robots())
-def test_named_subsets(name):
+def test_named_subsets(name, gen):
+    """Subsets are the links subsets.yml lists, carrying exactly those links' spheres."""
     robot = nudge.load_robot(name)
+    cfg = yaml.safe_load((ASSETS / name / "robot.yml").read_text())
+    listed = yaml.safe_load((ASSETS / name / cfg["subsets"]).read_text())["subsets"]
     assert robot.subsets, f"{name} defines no sphere subsets"
+    assert {k: list(v) for k, v in robot.subsets.items()} == listed
+    ref = ReferenceRobot.builtin(name)
+    q = random_q(robot, 4, gen)
+    all_centres = ref.sphere_centers(q)
     for subset, links in robot.subsets.items():
         assert set(links) <= set(robot.link_names), subset
         sub = robot.with_spheres(subset)
-        assert 0 < sub.n_spheres <= robot.n_spheres
-        assert set(sub.sphere_links) <= set(links)
+        keep = [i for i, link in enumerate(ref.sphere_links) if link in links]
+        assert 0 < sub.n_spheres == len(keep) <= robot.n_spheres, subset
+        assert sub.sphere_links == [ref.sphere_links[i] for i in keep]
+        torch.testing.assert_close(sub.sphere_radii.double(), ref.sphere_radii[keep], rtol=0, atol=0)
+        torch.testing.assert_close(sub.sphere_centers(q), all_centres[:, keep], rtol=0, atol=1e-12)
     with pytest.raises(ValueError, match="available"):
         robot.sphere_subset("no_such_subset")
