@@ -46,7 +46,8 @@ def main() -> int:
     kappa = nudge.calibrate_kappa(cost, decoder, demo.expand(B, H, 7), q_t).kappa
     guide = nudge.Guide(cost, decoder, rho=0.5, kappa=kappa, schedule=("last", 3))
     print(f"kappa = {kappa:.3g} (median l_inf gradient norm on the demo chunk)")
-    print(f"{'sampler':8s} {'guidance':9s} {'chunks in contact':>18s} {'min clearance (mm)':>19s}")
+    # Clearance of the arm's spheres from the box, the smallest over all 8 chunks x 16 steps.
+    print(f"{'sampler':8s} {'guidance':9s} {'chunks in contact':>18s} {'min clearance, all chunks (mm)':>31s}")
     for name, sample in (("ddim", lambda **kw: ddim_sample(eps_model, None, q_t, num_steps=10, schedule=sched, **kw)),
                          ("flow", lambda **kw: flow_sample(velocity_model, None, q_t, num_steps=10, **kw))):
         for label, g in (("off", None), ("NUDGE", guide)):
@@ -54,7 +55,7 @@ def main() -> int:
             q, _ = decoder(A, q_t)
             diag = cost.diagnostics(q)
             hit = int(diag.colliding.flatten(1).any(1).sum())
-            print(f"{name:8s} {label:9s} {hit:>12d} / {B} {1e3 * float(diag.min_clearance.min()):>19.1f}")
+            print(f"{name:8s} {label:9s} {hit:>12d} / {B} {1e3 * float(diag.min_clearance.min()):>31.1f}")
     return 0
 
 

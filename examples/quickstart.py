@@ -47,9 +47,11 @@ def main(argv=None) -> int:
             q = q - 2.0 * grad
     diag = cost.diagnostics(q)
 
-    print(f"{'':18s} {'cost':>10s} {'min clearance':>14s} {'steps in contact':>17s}")
+    # Clearance: distance of a sphere's surface from the world (box and floor), the smallest over
+    # all 16 steps here; the figure shows one step, and its titles give that step's own smallest.
+    print(f"{'':18s} {'cost':>10s} {'min clearance, all 16 steps':>28s} {'steps in contact':>17s}")
     for label, v, d in [("chunk", value0, diag0), ("after gradient", cost(q)[0], diag)]:
-        print(f"{label:18s} {float(v):10.4f} {1e3 * float(d.min_clearance.min()):11.1f} mm "
+        print(f"{label:18s} {float(v):10.4f} {1e3 * float(d.min_clearance.min()):25.1f} mm "
               f"{int(d.colliding.any(-1).sum()):>10d} / 16")
     print("links that violated d_safe before:", ", ".join(diag0.violating_links()) or "none")
     print(f"max joint change: {float((q - q_traj).abs().max()):.3f} rad")
@@ -58,8 +60,8 @@ def main(argv=None) -> int:
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     k = int(torch.argmin(diag0.min_clearance))
-    plot_scene(robot, [q_traj[k], q[k]], world, [f"chunk step {k + 1}", "after following -dC/dq"],
-               str(args.out), d_safe=0.03)
+    titles = [f"chunk step {k + 1} of 16 (its deepest contact)", f"step {k + 1} after following -dC/dq"]
+    plot_scene(robot, [q_traj[k], q[k]], world, titles, str(args.out), d_safe=0.03)  # adds "min clearance" of that step
     print(f"wrote {args.out}")
     return 0
 
