@@ -529,6 +529,9 @@ def test_server_and_client_configuration_is_checked():
                dict(max_future=-0.1)):
         with pytest.raises(ValueError):
             EsdfServer(LOOPBACK, LOOPBACK, **GRID, **kw)
+    for origin in ((0.0, float("nan"), 0.0), (0.0, 0.0), ("a", 0, 0)):
+        with pytest.raises(ValueError, match="origin"):
+            EsdfServer(LOOPBACK, LOOPBACK, **{**GRID, "origin": origin})
     for kw in (dict(timeout_s=float("inf")), dict(timeout_s=1e9), dict(max_age_s=float("nan")),
                dict(max_future_s=-1.0)):
         with pytest.raises(ValueError, match="timeout_s"):

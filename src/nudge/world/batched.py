@@ -33,15 +33,18 @@ _F64 = torch.float64
 _EPS = {torch.float32: 1e-18, torch.float64: 1e-150}
 
 
-class ParamCache:
+class ParamCache(ConstCache[tuple[torch.Tensor, ...]]):
     """Float64 master copies of tensors plus their casts per ``(dtype, device)``.
 
     Tensors whose index is in ``eps_scaled`` are multiplied by the dtype's ``eps``.
-    The casts live in a :class:`~nudge._consts.ConstCache`: made outside inference mode
+    It is a :class:`~nudge._consts.ConstCache` of the casts: made outside inference mode
     (an SDF first queried inside ``torch.inference_mode()`` still composes with autograd
     later), CPU float32 and float64 filled eagerly, so compiled CPU code never takes the
-    miss path. ``k`` is ``None`` for one shape's parameters, ``K`` for :meth:`stack`'s.
+    miss path; ``get(dtype, device)`` (a ``torch.device``) returns them. ``k`` is
+    ``None`` for one shape's parameters, ``K`` for :meth:`stack`'s.
     """
+
+    __slots__ = ("k", "_master", "_eps_scaled")
 
     def __init__(
         self, *tensors: torch.Tensor, eps_scaled: Sequence[int] = (), k: int | None = None
@@ -51,8 +54,9 @@ class ParamCache:
         self.k = k
         self._master = tuple(t.contiguous() for t in tensors)
         self._eps_scaled = frozenset(eps_scaled)
-        self._casts: ConstCache[tuple[torch.Tensor, ...]] = ConstCache(
-            functools.partial(_cast, self._master, self._eps_scaled))
+        super().__init__(functools.partial(_cast, self._master, self._eps_scaled))
+
+    get = ConstCache.__call__  # the casts for (dtype, device), one dict lookup
 
     @classmethod
     def stack(cls, caches: Sequence[ParamCache], rows: Sequence[bool]) -> ParamCache:
@@ -64,10 +68,6 @@ class ParamCache:
             for ts, r in zip(zip(*(c._master for c in caches)), rows, strict=True)
         ]
         return cls(*masters, eps_scaled=caches[0]._eps_scaled, k=len(caches))
-
-    def get(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, ...]:
-        """The tensors cast to ``dtype`` on ``device`` (a ``torch.device``)."""
-        return self._casts(dtype, device)
 
 
 def _cast(
