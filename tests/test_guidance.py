@@ -42,10 +42,13 @@ def test_small_weight_lowers_the_cost(setup):
     out, info = guide(A, q_t, step=1, num_steps=10)
     hit = info.cost_before > 0
     assert hit.sum() >= 2, "fixture must put chunks in contact"
-    assert (info.cost_after[hit] < info.cost_before[hit]).all()
-    torch.testing.assert_close(info.cost_after[~hit], info.cost_before[~hit])
+    after = guide.evaluate(out, q_t)
+    assert (after.cost[hit] < info.cost_before[hit]).all()
+    torch.testing.assert_close(after.cost[~hit], info.cost_before[~hit])
     assert torch.equal(out[~hit], A[~hit]), "chunks without contact are untouched"
-    assert info.min_clearance.shape == (4,)
+    q, _ = dec(out, q_t)
+    torch.testing.assert_close(after.min_clearance, cost.diagnostics(q).min_clearance.amin(-1))
+    assert (after.min_clearance[~hit] >= cost.d_safe).all() and (after.min_clearance[hit] < cost.d_safe).all()
 
 
 def test_rho_and_w_agree_through_the_mapping(setup):
@@ -83,7 +86,9 @@ def test_schedules(setup):
 def test_clip_to_bounds(setup):
     _, cost, dec, A, q_t = setup
     out, _ = nudge.Guide(cost, dec, w=10.0, clip=(-1.0, 1.0))(A * 3, q_t, 1, 10)
-    assert float(out.abs().max()) <= 1.0
+    free, _ = nudge.Guide(cost, dec, w=10.0)(A * 3, q_t, 1, 10)
+    assert (free.abs() > 1.0).any(), "the unclipped step must leave the bounds for this test to mean anything"
+    assert torch.equal(out, free.clamp(-1.0, 1.0))
 
 
 def test_inference_mode_float32(setup):

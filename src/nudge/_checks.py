@@ -12,7 +12,7 @@ from typing import Sequence
 
 import torch
 
-__all__ = ["check_tensor", "check_finite", "is_compiling"]
+__all__ = ["check_tensor", "check_finite", "check_all_finite", "is_compiling"]
 
 
 def is_compiling() -> bool:
@@ -35,6 +35,23 @@ def check_finite(x: torch.Tensor, name: str) -> None:
             f"{name} contains {n_bad} NaN/Inf value(s) (shape {tuple(x.shape)}); "
             f"refusing to compute guidance from non-finite input"
         )
+
+
+def check_all_finite(*named: tuple[torch.Tensor, str]) -> None:
+    """:func:`check_finite` of several ``(tensor, name)`` pairs with one host sync.
+
+    One reduction over all of them; only when it is non-finite are they checked one by
+    one, so the error still names the tensor that holds the NaN/Inf.
+    """
+    if is_compiling() or not named:
+        return
+    total = named[0][0].sum()
+    for x, _ in named[1:]:
+        total = total + x.sum()
+    if bool(torch.isfinite(total)):
+        return
+    for x, name in named:
+        check_finite(x, name)
 
 
 def check_tensor(

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import torch
 
-from nudge._consts import EAGER_DTYPES, build_constants
+from nudge._consts import ConstCache
 from ._checks import check_tensor, is_compiling
 from .robot.model import Robot
 from .world.base import SDF
@@ -93,9 +93,9 @@ class CollisionCost:
         self.world = world
         self.d_safe = float(d_safe)
         self.substeps = substeps
-        self._interp: dict[tuple, torch.Tensor] = {}  # cached constants per (kind, dtype, device)
-        for dt in EAGER_DTYPES:  # never first built inside a compiled trace (nudge._consts)
-            self._threshold(dt, torch.device("cpu"))
+        radii = robot.radii
+        self._threshold = ConstCache(lambda dtype, device: radii(dtype, device) + self.d_safe)  # [S] d_safe + r
+        self._interp: dict[int, ConstCache[torch.Tensor]] = {}  # per chunk length
 
     # ----------------------------------------------------------------- helpers
     def _check(self, q_traj: object, q_start: object | None) -> torch.Tensor:
@@ -109,19 +109,10 @@ class CollisionCost:
                                  f"q_traj {tuple(q.shape)}, got {tuple(q_start.shape)}")
         return q
 
-    def _threshold(self, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-        """``d_safe + r`` per sphere, ``[S]`` (cached per dtype/device)."""
-        key = ("threshold", dtype, device)
-        t = self._interp.get(key)
-        if t is None:
-            t = self._interp[key] = build_constants(lambda: self.robot.radii(dtype, device) + self.d_safe)
-        return t
-
     def _interp_matrix(self, n_in: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
         """``[n_dense, n_in]``: rows interpolate consecutive inputs with ``substeps`` in between."""
-        key = (n_in, dtype, device)
-        W = self._interp.get(key)
-        if W is None:
+        cache = self._interp.get(n_in)
+        if cache is None:
             n = self.substeps + 1
             W = torch.zeros((n_in - 1) * n + 1, n_in, dtype=torch.float64)
             for i in range(n_in - 1):
@@ -130,8 +121,8 @@ class CollisionCost:
                     W[i * n + k, i] = 1.0 - s
                     W[i * n + k, i + 1] += s
             W[-1, -1] = 1.0
-            W = self._interp[key] = build_constants(lambda: W.to(dtype=dtype, device=device))
-        return W
+            cache = self._interp[n_in] = ConstCache(lambda dt, dev: W.to(dtype=dt, device=dev))
+        return cache(dtype, device)
 
     def _dense(self, q: torch.Tensor, q_start: torch.Tensor | None):
         """Configurations checked: the chunk, plus sub-steps (and ``q_start``) when enabled."""
@@ -151,12 +142,18 @@ class CollisionCost:
         """
         q = self._check(q_traj, q_start)
         if is_compiling() or torch.is_inference_mode_enabled():
-            return self._evaluate(q, q_start)
+            return self.evaluate_unchecked(q, q_start)
         with torch.inference_mode():
-            value, grad_q = self._evaluate(q, q_start)
+            value, grad_q = self.evaluate_unchecked(q, q_start)
         return value.clone(), grad_q.clone()
 
-    def _evaluate(self, q: torch.Tensor, q_start: torch.Tensor | None):
+    def evaluate_unchecked(self, q: torch.Tensor, q_start: torch.Tensor | None = None):
+        """The kernel of :meth:`__call__`: same arguments and result, nothing checked.
+
+        For callers whose ``q [..., H, n_q]`` (and ``q_start [..., n_q]``) are valid by
+        construction (a decoder's output from checked actions). Runs in the caller's
+        grad mode. No host synchronisation (unless the world's ``distance`` needs one).
+        """
         if self.world.is_empty or self.robot.n_spheres == 0:
             return q.new_zeros(q.shape[:-2]), torch.zeros_like(q)
         qd, W, with_start = self._dense(q, q_start)

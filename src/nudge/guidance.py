@@ -19,6 +19,11 @@ sampling order (first entry for ``k = K``).
 
 A guide with weight 0 at a step, an empty world, or a robot without spheres returns
 its input tensor itself, so guidance off is bit-identical to no guidance.
+
+No hidden state: a call's result depends on its arguments only. A decoder's warm start
+(the EEF decoders seed IK with the previous step's solution) is explicit: each call
+takes ``state`` and returns the next one in ``info.state``; the samplers and
+integrations thread it through one sampling run and start every run cold.
 """
 
 from __future__ import annotations
@@ -30,11 +35,11 @@ from typing import Any, Iterable, Sequence
 
 import torch
 
-from ._checks import check_tensor, is_compiling
+from ._checks import is_compiling
 from .cost import CollisionCost
-from .decoders.base import ActionDecoder, Decoder
+from .decoders.base import Decoder
 
-__all__ = ["Guide", "GuideInfo", "KappaCalibration", "calibrate_kappa", "rho_to_w", "w_to_rho"]
+__all__ = ["Guide", "GuideInfo", "ChunkEvaluation", "KappaCalibration", "calibrate_kappa", "rho_to_w", "w_to_rho"]
 
 
 def rho_to_w(rho: float, kappa: float) -> float:
@@ -53,9 +58,13 @@ def w_to_rho(w: float, kappa: float) -> float:
     return w * kappa / (1.0 + w * kappa)
 
 
-@dataclass
+@dataclass(frozen=True)
 class GuideInfo:
-    """What one guide call did. Costs are per chunk, ``[...]``.
+    """What one guide call did: a frozen record of what the step computed anyway.
+
+    Costs are per chunk, ``[...]``. Nothing here is recomputed later and nothing refers
+    back to the guide; what costs more than the step itself (the cost after the nudge,
+    clearances) is an explicit call: :meth:`Guide.evaluate`.
 
     Attributes:
         step, num_steps: the denoising step ``k`` and ``K``.
@@ -64,8 +73,9 @@ class GuideInfo:
         reason: why not, when inactive (``"weight 0"``, ``"empty world"``, ...).
         cost_before: ``C(A0_hat)`` (None when inactive).
         grad: ``dC/dA [..., H, d]`` at ``A0_hat`` (None when inactive).
-    ``grad_norm_inf``, ``grad_norm_2``, ``cost_after`` and ``min_clearance`` are computed
-    on first access, so the hot path does not pay for them.
+        state: the decoder's warm start after this step (an IK solution for the EEF
+            decoders, None for joint decoders): pass it as ``state=`` to the next step's
+            call. Inactive steps hand back the state they were given.
     """
 
     step: int
@@ -74,11 +84,8 @@ class GuideInfo:
     active: bool
     reason: str = ""
     cost_before: torch.Tensor | None = None
-    grad: torch.Tensor | None = None
-    _guide: Any = field(default=None, repr=False)
-    _A0_tilde: torch.Tensor | None = field(default=None, repr=False)
-    _q_t: torch.Tensor | None = field(default=None, repr=False)
-    _cache: dict = field(default_factory=dict, repr=False)
+    grad: torch.Tensor | None = field(default=None, repr=False)
+    state: Any = field(default=None, repr=False)
 
     @property
     def grad_norm_inf(self) -> torch.Tensor | None:
@@ -90,21 +97,19 @@ class GuideInfo:
         """``|dC/dA|_2`` per chunk ``[...]``."""
         return None if self.grad is None else self.grad.flatten(-2).pow(2).sum(-1).sqrt()
 
-    @property
-    def cost_after(self) -> torch.Tensor | None:
-        """``C(A0_tilde)`` per chunk."""
-        if "after" not in self._cache and self._guide is not None:
-            q, _ = self._guide.decoder(self._A0_tilde, self._q_t)
-            self._cache["after"] = self._guide.cost(q)[0]
-        return self._cache.get("after", self.cost_before)
 
-    @property
-    def min_clearance(self) -> torch.Tensor | None:
-        """Smallest sphere clearance over the guided chunk ``[...]`` (metres)."""
-        if "clear" not in self._cache and self._guide is not None:
-            q, _ = self._guide.decoder(self._A0_tilde, self._q_t)
-            self._cache["clear"] = self._guide.cost.diagnostics(q).min_clearance.amin(-1)
-        return self._cache.get("clear")
+@dataclass(frozen=True)
+class ChunkEvaluation:
+    """The cost and clearance of one chunk batch (:meth:`Guide.evaluate`).
+
+    Attributes:
+        cost: ``C(A) [...]`` (with the cost's sub-steps, from ``q_t`` on).
+        min_clearance: ``[...]`` smallest sphere clearance ``phi - r`` over the chunk's
+            steps and spheres (metres; ``< 0`` is penetration, ``+inf`` in an empty world).
+    """
+
+    cost: torch.Tensor
+    min_clearance: torch.Tensor
 
 
 class Guide:
@@ -138,6 +143,12 @@ class Guide:
     ):
         if (w is None) == (rho is None):
             raise ValueError("give exactly one of w (raw weight) or rho (normalized weight, with kappa)")
+        missing = [m for m in ("check", "decode_unchecked", "pullback", "next_state")
+                   if not callable(getattr(decoder, m, None))]
+        if missing or not hasattr(decoder, "robot") or not hasattr(decoder, "action_dim"):
+            raise ValueError(f"decoder {type(decoder).__name__} does not implement the nudge.decoders.Decoder "
+                             f"protocol (missing {missing or ['robot', 'action_dim']}); subclass "
+                             f"nudge.decoders.ActionDecoder to get check/next_state")
         if decoder.robot is not cost.robot and decoder.robot.joint_names != cost.robot.joint_names:
             raise ValueError(f"decoder drives joints {decoder.robot.joint_names} but the cost's robot has "
                              f"{cost.robot.joint_names}")
@@ -176,58 +187,82 @@ class Guide:
         return self.weights
 
     # ------------------------------------------------------------------ the step
-    def __call__(self, A0_hat: torch.Tensor, q_t: torch.Tensor, step: int, num_steps: int):
+    def __call__(self, A0_hat: torch.Tensor, q_t: torch.Tensor, step: int, num_steps: int,
+                 state: Any = None) -> tuple[torch.Tensor, GuideInfo]:
         """One guided update (module doc). Returns ``(A0_tilde, GuideInfo)``.
 
-        A step whose weight is 0 (off the schedule) returns ``A0_hat`` itself without
-        reading it: no input checks, no host synchronisation, nothing emitted.
+        Args:
+            A0_hat: ``[..., H, d]`` the clean-chunk estimate (normalized actions).
+            q_t: ``[..., n_q]`` the current joints, one per chunk.
+            step, num_steps: ``k`` and ``K`` (``k = K .. 1``).
+            state: the decoder's warm start, ``info.state`` of the previous step of the
+                same sampling run (None: cold start). The result depends on the
+                arguments only.
+
+        The one checked boundary: the decoder's ``check`` validates ``A0_hat`` and
+        ``q_t`` once, then decode, cost and pull-back run as trusted kernels. A step
+        whose weight is 0 (off the schedule) returns ``A0_hat`` itself without reading
+        it: no input checks, no host synchronisation, nothing emitted.
         """
         w = self.weight(step, num_steps)
         if w == 0.0:
-            return A0_hat, GuideInfo(step, num_steps, 0.0, False, "weight 0")
-        A, q_t = self._check(A0_hat, q_t)
+            return A0_hat, GuideInfo(step, num_steps, 0.0, False, "weight 0", state=state)
+        A, q_t = self.decoder.check(A0_hat, q_t)
         reason = ("empty world" if self.cost.world.is_empty
                   else "robot has no spheres" if self.cost.robot.n_spheres == 0 else "")
         if reason:
-            return A0_hat, GuideInfo(step, num_steps, 0.0, False, reason)
+            return A0_hat, GuideInfo(step, num_steps, 0.0, False, reason, state=state)
         if is_compiling() or torch.is_inference_mode_enabled():
-            value, grad_A, A0_tilde = self._step(A, q_t, w)
+            value, grad_A, A0_tilde, state = self._step(A, q_t, w, state)
         else:  # no autograd bookkeeping on the hot path; hand back ordinary tensors
             with torch.inference_mode():
-                value, grad_A, A0_tilde = self._step(A, q_t, w)
+                value, grad_A, A0_tilde, state = self._step(A, q_t, w, state)
             value, grad_A, A0_tilde = value.clone(), grad_A.clone(), A0_tilde.clone()
-        return A0_tilde, GuideInfo(step, num_steps, w, True, "", value, grad_A, self, A0_tilde, q_t)
+            state = state.clone() if isinstance(state, torch.Tensor) else state
+        return A0_tilde, GuideInfo(step, num_steps, w, True, "", value, grad_A, state)
 
-    def _check(self, A0_hat, q_t):
-        if isinstance(self.decoder, ActionDecoder):
-            return self.decoder.check(A0_hat, q_t)
-        d, n_q = self.decoder.action_dim, self.cost.robot.n_q
-        return (check_tensor(A0_hat, "A0_hat", last_dims=(None, d), expected=f"[..., H, {d}]"),
-                check_tensor(q_t, "q_t", last_dims=(n_q,), expected=f"[..., {n_q}]"))
+    def step_direction(self, grad_A: torch.Tensor) -> torch.Tensor:
+        """The direction a guided step moves against: ``A0_tilde = A0_hat - w_k d``.
 
-    def _cost_and_grad(self, A: torch.Tensor, q_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(C [...], dC/dA [..., H, d])`` for already-checked inputs (the hot path)."""
+        The paper's update (this default) takes ``d = dC/dA [..., H, d]`` itself, the
+        very tensor. Override it in a subclass to clip or precondition the step (the
+        OmniGuide-style baseline clips its l2 norm per chunk). It runs inside the
+        guided step on trusted tensors: no checks, no host synchronisation.
+        """
+        return grad_A
+
+    def _step(self, A: torch.Tensor, q_t: torch.Tensor, w: float, state: Any):
+        """``(C [...], dC/dA [..., H, d], A0_tilde, next state)`` on checked inputs."""
         dec = self.decoder
-        if isinstance(dec, ActionDecoder):  # inputs already checked: skip the re-check
-            q, ctx = dec._decode(dec.physical(A), q_t)
-        else:
-            q, ctx = dec(A, q_t)
-        value, grad_q = self.cost._evaluate(q, None)  # q comes from checked inputs
-        return value, dec.pullback(ctx, grad_q)
-
-    def _step(self, A: torch.Tensor, q_t: torch.Tensor, w: float):
-        value, grad_A = self._cost_and_grad(A, q_t)
-        A0_tilde = A - w * grad_A
+        q, ctx = dec.decode_unchecked(A, q_t, state)
+        value, grad_q = self.cost.evaluate_unchecked(q, q_t)  # q_t: the segment to step 1 (sub-steps)
+        grad_A = dec.pullback(ctx, grad_q)
+        A0_tilde = A - w * self.step_direction(grad_A)
         if self.clip is not None:
             A0_tilde = A0_tilde.clamp(self.clip[0], self.clip[1])
-        return value, grad_A, A0_tilde
+        return value, grad_A, A0_tilde, dec.next_state(ctx)
 
-    def gradient(self, A0_hat: torch.Tensor, q_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def gradient(self, A0_hat: torch.Tensor, q_t: torch.Tensor, state: Any = None
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(C [...], dC/dA [..., H, d])`` at ``A0_hat`` (no step taken)."""
-        A, q_t = self._check(A0_hat, q_t)
-        q, ctx = self.decoder(A, q_t)
-        value, grad_q = self.cost(q)
+        A, q_t = self.decoder.check(A0_hat, q_t)
+        q, ctx = self.decoder.decode_unchecked(A, q_t, state)
+        value, grad_q = self.cost(q, q_t)
         return value, self.decoder.pullback(ctx, grad_q)
+
+    def evaluate(self, A: torch.Tensor, q_t: torch.Tensor, state: Any = None) -> ChunkEvaluation:
+        """Cost and smallest clearance of a chunk ``A [..., H, d]`` from ``q_t [..., n_q]``.
+
+        An explicit, separate computation (a decode and a cost evaluation): use it for
+        ``C(A0_tilde)`` after a step, or in a trace. ``state`` seeds the decode as in
+        :meth:`__call__`; nothing is kept.
+        """
+        A, q_t = self.decoder.check(A, q_t)
+        with torch.inference_mode():
+            q, _ = self.decoder.decode_unchecked(A, q_t, state)
+            value, _ = self.cost.evaluate_unchecked(q, q_t)
+            clearance = self.cost.diagnostics(q).min_clearance.amin(-1)
+        return ChunkEvaluation(value.clone(), clearance.clone())
 
     def __repr__(self) -> str:
         what = f"rho={self.rho!r}, kappa={self.kappa!r}" if self.rho is not None else f"w={self.weights!r}"

@@ -40,17 +40,19 @@ minimum-norm choice (the null-space motion depends on the seed, not the target).
 
 from __future__ import annotations
 
+import functools
 import math
-import weakref
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
 
 from ._checks import check_tensor, is_compiling
+from ._consts import ConstCache
 from .robot.model import Robot
 
-__all__ = ["IKConfig", "IKResult", "solve_ik", "solve_ik_sequence", "ik_pullback"]
+__all__ = ["IKConfig", "IKResult", "solve_ik", "solve_ik_sequence", "solve_ik_sequence_unchecked", "ik_pullback",
+           "ik_pullback_unchecked"]
 
 _SEQ_MODES = ("parallel", "sequential")
 
@@ -132,81 +134,7 @@ class IKResult:
                 f"rot err median {re.median().item():.2e} max {re.max().item():.2e} rad")
 
 
-# --------------------------------------------------------------------------- kinematics
-class _EEConsts(NamedTuple):
-    frame: int  # moving frame the EE rides on
-    T_frame_ee: torch.Tensor  # [4, 4]
-    lin_rev: torch.Tensor | None  # [F, 1] ancestor & revolute (None: every frame, all revolute)
-    lin_pri: torch.Tensor | None  # [F, 1] ancestor & prismatic
-    q_map_T: torch.Tensor | None  # [n_q, F] (None: identity)
-    lo: torch.Tensor  # [n_q]
-    hi: torch.Tensor  # [n_q]
-    eye6: torch.Tensor  # [6, 6]
-
-
-_CACHE: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
-
-
-def _ee_consts(robot: Robot, dtype: torch.dtype, device: torch.device) -> _EEConsts:
-    per_robot = _CACHE.setdefault(robot.kinematics, {})
-    key = (robot.ee_link, dtype, device)
-    c = per_robot.get(key)
-    if c is not None:
-        return c
-    kin, tree = robot.kinematics, robot.tree
-    li = robot.link_names.index(robot.ee_link)
-    f = int(tree.link_frame[li])
-    if f < 0:
-        raise ValueError(f"ee_link {robot.ee_link!r} of {robot.name!r} is fixed to the base: "
-                         f"no joint moves it, so IK is undefined")
-    anc = torch.as_tensor(kin.ancestors(f)[0], dtype=torch.float64)
-    rev = torch.as_tensor(~tree.frame_is_prismatic, dtype=torch.float64)
-    q_map = torch.as_tensor(tree.q_map, dtype=torch.float64)
-    simple = bool(anc.all()) and bool(rev.all())
-    n_q = robot.n_q
-    identity = q_map.shape == (n_q, n_q) and torch.equal(q_map, torch.eye(n_q, dtype=torch.float64))
-    kw = dict(dtype=dtype, device=device)
-    with torch.inference_mode(False):
-        c = _EEConsts(
-            frame=f,
-            T_frame_ee=torch.as_tensor(kin.T_frame_link[li], **kw),
-            lin_rev=None if simple else (anc * rev)[:, None].to(**kw),
-            lin_pri=None if simple else (anc * (1 - rev))[:, None].to(**kw),
-            q_map_T=None if identity else q_map.T.to(**kw),
-            lo=robot.lower_limits.to(**kw),
-            hi=robot.upper_limits.to(**kw),
-            eye6=torch.eye(6, **kw),
-        )
-    per_robot[key] = c
-    return c
-
-
-def _ee_pose(robot: Robot, c: _EEConsts, q: torch.Tensor):
-    """``q [N, n_q]`` -> frame poses ``T [N, F, 4, 4]`` and the EE's ``T3 = [R | p] [N, 3, 4]``."""
-    T = robot.kinematics.frame_poses(q)
-    return T, torch.matmul(T.select(1, c.frame)[:, :3], c.T_frame_ee)
-
-
-def _jacobian_T(c: _EEConsts, T: torch.Tensor, T3: torch.Tensor, w: torch.Tensor | float) -> torch.Tensor:
-    """``J_w^T [N, n_q, 6]`` from :func:`_ee_pose`'s ``T, T3``.
-
-    ``J_w`` is the geometric Jacobian with its angular rows scaled by ``w``. Column ``k``
-    of ``J`` (row ``k`` here) is ``(z_k x (p - o_k), z_k)`` for a revolute ancestor frame,
-    ``(z_k, 0)`` for a prismatic one, 0 otherwise (frames are canonical: ``z_k, o_k`` are
-    columns 2 and 3 of ``T_k``); then mapped to ``q`` by ``q_map``.
-    """
-    TF = T[:, :, :3]  # [N, F, 3, 4]
-    z, o = TF.select(-1, 2), TF.select(-1, 3)
-    lin = torch.linalg.cross(z, T3[:, None, :, 3] - o, dim=-1)  # [N, F, 3]
-    if c.lin_rev is None:
-        Jt = torch.cat([lin, z * w], dim=-1)
-    else:
-        Jt = torch.cat([lin * c.lin_rev + z * c.lin_pri, z * (w * c.lin_rev)], dim=-1)
-    if c.q_map_T is not None:
-        Jt = c.q_map_T @ Jt
-    return Jt
-
-
+# --------------------------------------------------------------------------- kernels
 def _rot_residual(Rt4: torch.Tensor, T3: torch.Tensor, one: torch.Tensor):
     """``(s = sum_i r_i x t_i [N, 3], |s| [N, 1], theta [N, 1])`` for ``Log(R_t R^T) = theta * axis``.
 
@@ -234,25 +162,20 @@ class _Scalars(NamedTuple):
     neg_max_step: torch.Tensor
     lam2_eye: torch.Tensor  # [6, 6] lambda^2 I
     beta_eye: torch.Tensor  # [6, 6] error_damping I
+    eye6: torch.Tensor  # [6, 6] I
 
 
-_SCALARS: dict[tuple, _Scalars] = {}
+@functools.lru_cache(maxsize=64)
+def _scalars(cfg: IKConfig) -> ConstCache[_Scalars]:
+    """A config's :class:`_Scalars` per (dtype, device)."""
 
+    def build(dtype: torch.dtype, device: torch.device) -> _Scalars:
+        v = torch.tensor([cfg.rot_weight, cfg.tol_pos ** 2, cfg.tol_rot, 1.0, 0.0, 1e-12, cfg.max_step,
+                          -cfg.max_step], dtype=dtype, device=device)
+        eye = torch.eye(6, dtype=dtype, device=device)
+        return _Scalars(*v.unbind(), eye * cfg.damping ** 2, eye * cfg.error_damping, eye)
 
-def _scalars(cfg: IKConfig, dtype: torch.dtype, device: torch.device) -> _Scalars:
-    key = (cfg, dtype, device)
-    k = _SCALARS.get(key)
-    if k is None:
-        with torch.inference_mode(False):
-            v = torch.tensor([cfg.rot_weight, cfg.tol_pos ** 2, cfg.tol_rot, 1.0, 0.0, 1e-12, cfg.max_step,
-                              -cfg.max_step],
-                             dtype=dtype, device=device)
-            eye = torch.eye(6, dtype=dtype, device=device)
-            k = _Scalars(*v.unbind(), eye * cfg.damping ** 2, eye * cfg.error_damping)
-        if len(_SCALARS) > 64:
-            _SCALARS.clear()
-        _SCALARS[key] = k
-    return k
+    return ConstCache(build)
 
 
 @torch.no_grad()
@@ -264,8 +187,9 @@ def _solve_flat(robot: Robot, T_t: torch.Tensor, q: torch.Tensor, cfg: IKConfig)
     bookkeeping (best iterate, iteration counts) is read off the stacked history once,
     after the loop.
     """
-    c = _ee_consts(robot, q.dtype, q.device)
-    k = _scalars(cfg, q.dtype, q.device)
+    ee = robot.end_effector
+    c = ee.consts(q.dtype, q.device)
+    k = _scalars(cfg)(q.dtype, q.device)
     p_t = T_t[:, :3, 3]
     Rt4 = torch.cat([T_t[:, :3, :3], torch.zeros_like(p_t).unsqueeze(-1)], dim=-1)  # [R_t | 0]
     clamp = cfg.clamp_to_limits
@@ -275,7 +199,7 @@ def _solve_flat(robot: Robot, T_t: torch.Tensor, q: torch.Tensor, cfg: IKConfig)
     hist_q, hist_p2, hist_th, hist_act = [], [], [], []
     act = None
     for it in range(cfg.max_iters + 1):
-        T, T3 = _ee_pose(robot, c, q)
+        T, T3 = ee.pose(q, c)
         dp = p_t - T3[:, :, 3]
         s, sn, theta = _rot_residual(Rt4, T3, k.one)  # [N, 3], [N, 1], [N, 1]
         p2 = (dp * dp).sum(-1, keepdim=True)
@@ -289,7 +213,7 @@ def _solve_flat(robot: Robot, T_t: torch.Tensor, q: torch.Tensor, cfg: IKConfig)
             break
         # Converged elements keep iterating (harmlessly; cheaper than masking them): their
         # result is read from the history at the iterate where they first converged.
-        Jt = _jacobian_T(c, T, T3, k.w)
+        Jt = ee.jacobian_t(c, T, T3, k.w)
         e = torch.cat([dp, s * (theta * k.w / sn.clamp_min(k.tiny))], dim=-1).unsqueeze(-1)  # W [dp; log]
         if clamp:
             # Active set: a joint at a limit whose descent direction J_w^T e_w points out
@@ -425,6 +349,26 @@ def solve_ik_sequence(robot: Robot, T_targets: torch.Tensor, q_t: torch.Tensor,
     T_targets = _check_T(T_targets, "T_targets", (None, 4, 4), "[..., H, 4, 4] (T_base_ee per chunk step)")
     q_t = robot.check_q(q_t, "q_t")
     _check_same(T_targets, q_t, "T_targets", "q_t")
+    if q_init is not None:
+        H, n_q = T_targets.shape[-3], robot.n_q
+        q_init = check_tensor(q_init, "q_init", last_dims=(H, n_q), min_ndim=2,
+                              expected=f"[..., {H}, {n_q}] (one seed per chunk step)")
+        _check_same(q_init, q_t, "q_init", "q_t")
+    return solve_ik_sequence_unchecked(robot, T_targets, q_t, cfg, q_init, mode)
+
+
+def solve_ik_sequence_unchecked(robot: Robot, T_targets: torch.Tensor, q_t: torch.Tensor, config: IKConfig,
+                                q_init: torch.Tensor | None = None, mode: str = "parallel") -> IKResult:
+    """The kernel of :func:`solve_ik_sequence`: same arguments, nothing checked.
+
+    For callers whose inputs are valid by construction (a decoder's targets built from
+    checked actions): ``T_targets [..., H, 4, 4]`` with rotation blocks, ``q_t [..., n_q]``
+    and ``q_init [..., H, n_q]`` (or None) finite and on one dtype and device, ``config``
+    an :class:`IKConfig`, ``mode`` one of ``"parallel"``, ``"sequential"``. The only
+    host synchronisations are the solver's own (the early exit of the DLS loop, one per
+    iteration, and the repair sweep's test for unconverged steps, one when none failed).
+    """
+    cfg = config
     H, n_q = T_targets.shape[-3], robot.n_q
     batch = _batch(T_targets.shape[:-3], q_t.shape[:-1])
     T = T_targets.expand(*batch, H, 4, 4)
@@ -444,9 +388,6 @@ def solve_ik_sequence(robot: Robot, T_targets: torch.Tensor, q_t: torch.Tensor,
         if q_init is None:
             seed = q_t.expand(*batch, n_q).unsqueeze(-2).expand(*batch, H, n_q)
         else:
-            q_init = check_tensor(q_init, "q_init", last_dims=(H, n_q), min_ndim=2,
-                                  expected=f"[..., {H}, {n_q}] (one seed per chunk step)")
-            _check_same(q_init, q_t, "q_init", "q_t")
             seed = q_init.expand(*batch, H, n_q)
         M = T.reshape(-1, H, 4, 4).shape[0]
         out = _solve_flat(robot, T.reshape(-1, 4, 4), seed.reshape(-1, n_q), cfg)
@@ -521,12 +462,21 @@ def ik_pullback(robot: Robot, q: torch.Tensor, grad_q: torch.Tensor, damping: fl
     q = robot.check_q(q, "q")
     grad_q = robot.check_q(grad_q, "grad_q")
     _check_same(q, grad_q, "q", "grad_q")
+    return ik_pullback_unchecked(robot, q, grad_q, float(damping))
+
+
+def ik_pullback_unchecked(robot: Robot, q: torch.Tensor, grad_q: torch.Tensor, damping: float) -> torch.Tensor:
+    """The kernel of :func:`ik_pullback`: same arguments and result, nothing checked
+    (``q``, ``grad_q [..., n_q]`` finite, one dtype and device; ``damping > 0``). No host
+    synchronisation."""
     batch = _batch(q.shape[:-1], grad_q.shape[:-1])
     n_q = robot.n_q
-    c = _ee_consts(robot, q.dtype, q.device)
+    ee = robot.end_effector
+    c = ee.consts(q.dtype, q.device)
     q = q.expand(*batch, n_q).reshape(-1, n_q)
-    Jt = _jacobian_T(c, *_ee_pose(robot, c, q), 1.0)
+    Jt = ee.jacobian_t(c, *ee.pose(q, c), 1.0)
     g = grad_q.expand(*batch, n_q).reshape(-1, n_q, 1)
-    A = torch.baddbmm(c.eye6 * (damping ** 2), Jt.transpose(-1, -2), Jt)  # J J^T + lambda^2 I
+    eye6 = _scalars(IKConfig())(q.dtype, q.device).eye6
+    A = torch.baddbmm(eye6 * (damping ** 2), Jt.transpose(-1, -2), Jt)  # J J^T + lambda^2 I
     Jg = torch.bmm(Jt.transpose(-1, -2), g)  # [N, 6, 1]
     return torch.linalg.solve_ex(A, Jg)[0].reshape(*batch, 6)

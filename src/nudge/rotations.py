@@ -41,8 +41,10 @@ __all__ = [
     "so3_left_jacobian",
     "so3_right_jacobian",
     "omega_jacobian",
+    "omega_jacobian_unchecked",
     "rotation_error",
     "to_matrix",
+    "to_matrix_unchecked",
     "from_matrix",
     "rep_size",
 ]
@@ -305,6 +307,12 @@ def omega_jacobian(rep: str, a: torch.Tensor, frame: str = "space") -> torch.Ten
     k = _check_rep(rep)
     _check_frame(frame)
     a = check_tensor(a, "a", last_dims=(k,), expected=f"[..., {k}] ({rep})")
+    return omega_jacobian_unchecked(rep, a, frame)
+
+
+def omega_jacobian_unchecked(rep: str, a: torch.Tensor, frame: str = "space") -> torch.Tensor:
+    """The kernel of :func:`omega_jacobian` (``rep``, ``frame`` valid, ``a [..., k]`` finite;
+    nothing checked, no host synchronisation)."""
     if rep == "axis_angle":
         return _left_jacobian(a, 1.0 if frame == "space" else -1.0)
     if rep == "quaternion":
@@ -344,6 +352,12 @@ def to_matrix(rep: str, a: torch.Tensor) -> torch.Tensor:
     """Parameters ``a [..., k]`` of representation ``rep`` -> ``R [..., 3, 3]``."""
     k = _check_rep(rep)
     a = check_tensor(a, "a", last_dims=(k,), expected=f"[..., {k}] ({rep})")
+    return to_matrix_unchecked(rep, a)
+
+
+def to_matrix_unchecked(rep: str, a: torch.Tensor) -> torch.Tensor:
+    """The kernel of :func:`to_matrix` (``rep`` valid, ``a [..., k]`` finite; nothing
+    checked, no host synchronisation)."""
     if rep == "axis_angle":
         return _exp(a)
     if rep == "quaternion":

@@ -62,12 +62,12 @@ def test_ik_reaches_the_commanded_poses(name, kind, rep, frame):
     q_t = (lo + (hi - lo) * (0.3 + 0.4 * torch.rand(robot.n_q, generator=gen, dtype=torch.float64)))[None]
     _, T = _path(robot, 12, gen, q_t[:, None])
     dec = _decoder(robot, kind, rep, frame)
-    q, _ = dec(_actions(robot, kind, rep, frame, q_t, T), q_t)
+    q, ctx = dec(_actions(robot, kind, rep, frame, q_t, T), q_t)
     T_q = robot.ee_pose(q)
     assert float((T_q[..., :3, 3] - T[..., :3, 3]).norm(dim=-1).max()) < 1e-3
     ang = rotations.rotation_error(T[..., :3, :3], T_q[..., :3, :3]).norm(dim=-1)
     assert float(ang.max()) < 0.01
-    assert bool(dec.last_ik.converged.all())
+    assert bool(ctx.ik.converged.all()) and torch.equal(ctx.ik.q, q)
 
 
 @pytest.mark.parametrize("kind,rep,frame", CASES)

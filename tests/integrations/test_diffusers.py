@@ -55,7 +55,7 @@ def test_guided_step_errors(guide_and_q):
     x = _noise()
     with pytest.raises(ValueError, match="not in scheduler.timesteps"):
         guided_step(sch, guide, x, 37, x, q_t)
-    with pytest.raises(ValueError, match="q_t is unset"):
+    with pytest.raises(ValueError, match="has no q_t"):
         GuidedScheduler(sch, guide).step(x, sch.timesteps[0], x)
     with pytest.raises(ValueError, match="DDIMScheduler and DDPMScheduler"):
         GuidedScheduler(diffusers.EulerDiscreteScheduler(), guide)

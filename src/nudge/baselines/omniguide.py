@@ -47,7 +47,11 @@ def probe_robot(robot: Robot, eef_threshold: float = 0.2, wrist_threshold: float
 
 
 class ProbeGuide(Guide):
-    """A :class:`nudge.Guide` whose step clips the gradient's l2 norm per chunk to ``grad_clip``."""
+    """A :class:`nudge.Guide` whose step clips the gradient's l2 norm per chunk to ``grad_clip``.
+
+    The clip is the public :meth:`nudge.Guide.step_direction` hook; ``info.grad`` stays
+    the unclipped ``dC/dA``.
+    """
 
     def __init__(self, cost: CollisionCost, decoder, *, w: float | Sequence[float], grad_clip: float = 1.0,
                  schedule="all") -> None:
@@ -56,11 +60,10 @@ class ProbeGuide(Guide):
             raise ValueError(f"grad_clip must be > 0, got {grad_clip!r}")
         self.grad_clip = float(grad_clip)
 
-    def _step(self, A: torch.Tensor, q_t: torch.Tensor, w: float):
-        value, g = self._cost_and_grad(A, q_t)
-        norm = g.flatten(-2).norm(dim=-1)[..., None, None]
-        g = g * (self.grad_clip / norm.clamp_min(self.grad_clip))
-        return value, g, A - w * g
+    def step_direction(self, grad_A: torch.Tensor) -> torch.Tensor:
+        """``dC/dA [..., H, d]`` scaled so that its l2 norm per chunk is at most ``grad_clip``."""
+        norm = grad_A.flatten(-2).norm(dim=-1)[..., None, None]
+        return grad_A * (self.grad_clip / norm.clamp_min(self.grad_clip))
 
 
 def omniguide_style(robot: Robot, world, decoder, scale: float = 0.4, eef_threshold: float = 0.2,

@@ -21,7 +21,9 @@ class PostProjection:
         steps: maximum gradient steps.
         lr: step size on ``dC/dq`` (``dC/dq`` is in m^2/rad, so ``lr`` is in rad^2/m^2).
 
-    ``project(q_traj [..., H, n_q]) -> q_traj [..., H, n_q]``.
+    ``project(q_traj [..., H, n_q], q_start=None) -> q_traj [..., H, n_q]``; ``q_start
+    [..., n_q]`` (the current joints) adds the segment to the first step when the cost
+    has sub-steps.
     """
 
     def __init__(self, cost: CollisionCost, steps: int = 100, lr: float = 1.0) -> None:
@@ -29,13 +31,13 @@ class PostProjection:
             raise ValueError(f"need steps >= 0 and lr > 0, got steps={steps!r}, lr={lr!r}")
         self.cost, self.steps, self.lr = cost, int(steps), float(lr)
 
-    def project(self, q_traj: torch.Tensor) -> torch.Tensor:
+    def project(self, q_traj: torch.Tensor, q_start: torch.Tensor | None = None) -> torch.Tensor:
         robot = self.cost.robot
         lo, hi = robot.lower_limits.to(q_traj), robot.upper_limits.to(q_traj)
         q = q_traj.clone()
         with torch.inference_mode():
             for _ in range(self.steps):
-                value, grad = self.cost(q)
+                value, grad = self.cost(q, q_start)
                 if not bool((value > 0).any()):
                     break
                 q = torch.minimum(torch.maximum(q - self.lr * grad, lo), hi)

@@ -23,35 +23,67 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from nudge._consts import EAGER_DTYPES, build_constants
-from .._checks import check_tensor
+from nudge._consts import ConstCache
+from .._checks import check_all_finite, check_tensor
 from ..robot.model import Robot
 from .normalize import Normalizer
 
-__all__ = ["Decoder", "ActionDecoder"]
+__all__ = ["Decoder", "ActionDecoder", "revcumsum"]
+
+
+def revcumsum(x: torch.Tensor) -> torch.Tensor:
+    """``sum_{i>=j} x_i`` along dim -2 (the pull-back of a cumulative sum over chunk steps)."""
+    return x.sum(-2, keepdim=True) - torch.cumsum(x, dim=-2) + x
 
 
 @runtime_checkable
 class Decoder(Protocol):
-    """What :class:`nudge.Guide` needs from a decoder."""
+    """What :class:`nudge.Guide` needs from a decoder (subclass :class:`ActionDecoder` to
+    get everything but the decode and pull-back maths).
+
+    One checked boundary, a trusted kernel inside: :meth:`check` validates a chunk and
+    the current joints once; :meth:`decode_unchecked` and :meth:`pullback` then trust
+    their inputs (no checks, no host synchronisation beyond what the maths needs, e.g.
+    an IK solver's early exit). ``decoder(A, q_t, state)`` is ``check`` then
+    ``decode_unchecked``.
+
+    No hidden state: a decoder whose decode benefits from a warm start (an IK seed)
+    takes it as ``state`` and hands the next one out through :meth:`next_state`; the
+    decoder object itself never changes. ``state=None`` is the cold start, and a
+    stateless decoder returns None from :meth:`next_state`.
+    """
 
     robot: Robot
     action_dim: int
 
-    def __call__(self, A: torch.Tensor, q_t: torch.Tensor) -> tuple[torch.Tensor, Any]:
-        """``A [..., H, d]``, ``q_t [..., n_q]`` -> ``(q [..., H, n_q], ctx)``."""
+    def check(self, A: torch.Tensor, q_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Validate ``A [..., H, d]`` and ``q_t [..., n_q]``; raise ``ValueError`` naming the bad one."""
+        ...
+
+    def decode_unchecked(self, A: torch.Tensor, q_t: torch.Tensor, state: Any = None) -> tuple[torch.Tensor, Any]:
+        """``A [..., H, d]``, ``q_t [..., n_q]`` (already checked) -> ``(q [..., H, n_q], ctx)``."""
+        ...
+
+    def __call__(self, A: torch.Tensor, q_t: torch.Tensor, state: Any = None) -> tuple[torch.Tensor, Any]:
+        """:meth:`check` then :meth:`decode_unchecked`."""
         ...
 
     def pullback(self, ctx: Any, grad_q: torch.Tensor) -> torch.Tensor:
         """``dC/dq [..., H, n_q]`` -> ``dC/dA [..., H, d]`` at the chunk ``ctx`` came from."""
         ...
 
+    def next_state(self, ctx: Any) -> Any:
+        """The warm start for the next decode of a similar chunk (None when stateless)."""
+        ...
+
 
 class ActionDecoder:
     """Base class: normalization, action scale, arm dims, input checks.
 
-    Subclasses set ``native_dim`` and implement ``_decode(a [..., H, k], q_t)`` ->
-    ``(q, ctx)`` and ``_pullback(ctx, grad_q) -> dC/da [..., H, k]`` in physical units.
+    Subclasses set ``native_dim`` and implement ``_decode(a [..., H, k], q_t, state)`` ->
+    ``(q, ctx)`` and ``_pullback(ctx, grad_q) -> dC/da [..., H, k]`` in physical units
+    (both trusted kernels: inputs come checked), and :meth:`next_state` when they keep
+    a warm start (see :class:`Decoder`).
 
     Args:
         robot: the robot whose joints the chunk drives.
@@ -94,31 +126,24 @@ class ActionDecoder:
         self._alpha = norm.scale[dims] * scale
         self._beta = norm.offset[dims] * scale
         self._affine = not (np.all(self._alpha == 1.0) and np.all(self._beta == 0.0))
-        self._consts: dict[tuple, tuple[torch.Tensor, ...]] = {}
-        for dt in EAGER_DTYPES:  # never first built inside a compiled trace (nudge._consts)
-            self._c(dt, torch.device("cpu"))
+        alpha, beta = self._alpha, self._beta
+        self._c = ConstCache(lambda dtype, device: (torch.as_tensor(alpha, dtype=dtype, device=device),
+                                                    torch.as_tensor(beta, dtype=dtype, device=device),
+                                                    torch.as_tensor(dims, dtype=torch.long, device=device)))
 
     # ------------------------------------------------------------------ helpers
-    def _c(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        key = (dtype, device)
-        c = self._consts.get(key)
-        if c is None:
-            c = build_constants(lambda: (torch.as_tensor(self._alpha, dtype=dtype, device=device),
-                                         torch.as_tensor(self._beta, dtype=dtype, device=device),
-                                         torch.as_tensor(self.arm_dims, dtype=torch.long, device=device)))
-            self._consts[key] = c
-        return c
 
     def check(self, A: object, q_t: object) -> tuple[torch.Tensor, torch.Tensor]:
         """Validate ``A [..., H, d]`` and ``q_t [..., n_q]`` with matching batch dims."""
         d, n_q = self.action_dim, self.robot.n_q
-        A = check_tensor(A, "A0_hat", last_dims=(None, d), expected=f"[..., H, {d}]")
-        q_t = check_tensor(q_t, "q_t", last_dims=(n_q,), expected=f"[..., {n_q}]")
+        A = check_tensor(A, "A0_hat", last_dims=(None, d), expected=f"[..., H, {d}]", finite=False)
+        q_t = check_tensor(q_t, "q_t", last_dims=(n_q,), expected=f"[..., {n_q}]", finite=False)
         if q_t.shape[:-1] != A.shape[:-2]:
             raise ValueError(f"q_t must have shape {tuple(A.shape[:-2]) + (n_q,)} to match the chunk "
                              f"{tuple(A.shape)} (one current joint vector per chunk), got {tuple(q_t.shape)}")
         if q_t.dtype != A.dtype or q_t.device != A.device:
             raise ValueError(f"q_t ({q_t.dtype}, {q_t.device}) must match A0_hat ({A.dtype}, {A.device})")
+        check_all_finite((A, "A0_hat"), (q_t, "q_t"))  # the one host sync of the boundary
         return A, q_t
 
     def physical(self, A: torch.Tensor) -> torch.Tensor:
@@ -128,9 +153,18 @@ class ActionDecoder:
         return arm * alpha + beta if self._affine else arm
 
     # ------------------------------------------------------------------ protocol
-    def __call__(self, A: torch.Tensor, q_t: torch.Tensor) -> tuple[torch.Tensor, Any]:
+    def __call__(self, A: torch.Tensor, q_t: torch.Tensor, state: Any = None) -> tuple[torch.Tensor, Any]:
+        """Checked decode: ``A [..., H, d]``, ``q_t [..., n_q]`` -> ``(q [..., H, n_q], ctx)``."""
         A, q_t = self.check(A, q_t)
-        return self._decode(self.physical(A), q_t)
+        return self.decode_unchecked(A, q_t, state)
+
+    def decode_unchecked(self, A: torch.Tensor, q_t: torch.Tensor, state: Any = None) -> tuple[torch.Tensor, Any]:
+        """The decode kernel (inputs as :meth:`check` returns them; see :class:`Decoder`)."""
+        return self._decode(self.physical(A), q_t, state)
+
+    def next_state(self, ctx: Any) -> Any:
+        """None: this decoder keeps no warm start (see :class:`Decoder`)."""
+        return None
 
     def pullback(self, ctx: Any, grad_q: torch.Tensor) -> torch.Tensor:
         alpha, _, idx = self._c(grad_q.dtype, grad_q.device)
@@ -143,7 +177,7 @@ class ActionDecoder:
         out = g.new_zeros(*g.shape[:-1], self.action_dim)
         return out.index_copy(-1, idx, g)
 
-    def _decode(self, a: torch.Tensor, q_t: torch.Tensor) -> tuple[torch.Tensor, Any]:
+    def _decode(self, a: torch.Tensor, q_t: torch.Tensor, state: Any) -> tuple[torch.Tensor, Any]:
         raise NotImplementedError
 
     def _pullback(self, ctx: Any, grad_q: torch.Tensor) -> torch.Tensor:

@@ -35,10 +35,10 @@ from typing import NamedTuple
 import torch
 
 from .. import rotations
-from ..ik import IKConfig, IKResult, ik_pullback, solve_ik_sequence
-from .base import ActionDecoder
+from ..ik import IKConfig, IKResult, ik_pullback_unchecked, solve_ik_sequence_unchecked
+from .base import ActionDecoder, revcumsum
 
-__all__ = ["EEFPose", "EEFDelta"]
+__all__ = ["EEFPose", "EEFDelta", "EEFContext"]
 
 
 def _prefix_products(M: torch.Tensor, left: bool) -> torch.Tensor:
@@ -56,12 +56,10 @@ def _prefix_products(M: torch.Tensor, left: bool) -> torch.Tensor:
     return P
 
 
-def _revcumsum(x: torch.Tensor) -> torch.Tensor:
-    """``sum_{i>=j} x_i`` along dim -2."""
-    return x.sum(-2, keepdim=True) - torch.cumsum(x, dim=-2) + x
+class EEFContext(NamedTuple):
+    """What an EEF decode hands its pull-back (and the caller: ``ik`` is the IK report)."""
 
-
-class _Ctx(NamedTuple):
+    ik: IKResult  # the chunk's IK solve: q [..., H, n_q], converged, errors [..., H]
     q: torch.Tensor  # [..., H, n_q] IK solutions
     rot: torch.Tensor  # [..., H, k] rotation parameters of the actions
     R: torch.Tensor | None  # [..., H, 3, 3] target rotations (deltas only)
@@ -70,35 +68,44 @@ class _Ctx(NamedTuple):
 
 
 class _EEFDecoder(ActionDecoder):
-    """Shared IK plumbing. ``last_ik`` holds the latest :class:`~nudge.ik.IKResult`."""
+    """Shared IK plumbing and the warm start (see :class:`~nudge.decoders.base.Decoder`).
+
+    The state a decode takes and :meth:`next_state` returns is the previous decode's IK
+    solution ``q [..., H, n_q]``: consecutive denoising steps change the chunk little,
+    so it seeds the next solve (``reuse_solution=True``, ``ik_mode="parallel"``). A state
+    of another shape, dtype or device than the chunk's is a cold start (seeded from
+    ``q_t``), as is ``state=None``. The decoder itself holds no state.
+    """
 
     def __init__(self, robot, rotation: str = "axis_angle", ik: IKConfig | None = None,
                  ik_mode: str = "parallel", reuse_solution: bool = True, **kw):
         self.rotation = rotation
         self.native_dim = 3 + rotations.rep_size(rotation)
         super().__init__(robot, **kw)
+        if ik_mode not in ("parallel", "sequential"):
+            raise ValueError(f"ik_mode must be 'parallel' or 'sequential', got {ik_mode!r}")
+        if ik is not None and not isinstance(ik, IKConfig):
+            raise ValueError(f"ik must be an IKConfig, got {type(ik).__name__}")
+        robot.end_effector  # raises now if the EE link is fixed to the base
         self.ik = ik or IKConfig()
         self.ik_mode = ik_mode
-        self.reuse_solution = reuse_solution
-        self.last_ik: IKResult | None = None
+        self.reuse_solution = bool(reuse_solution)
+        self._warm = self.reuse_solution and ik_mode == "parallel"
 
-    def reset(self) -> None:
-        """Forget the previous IK solution (call between episodes)."""
-        self.last_ik = None
+    def next_state(self, ctx: EEFContext) -> torch.Tensor | None:
+        """The IK solution of this decode, the seed of the next (None without warm starts)."""
+        return ctx.q if self._warm else None
 
-    def _solve(self, T: torch.Tensor, q_t: torch.Tensor) -> torch.Tensor:
-        """IK of ``T [..., H, 4, 4]`` from ``q_t``; seeded with the previous call's solution
-        when it has the same shape (consecutive denoising steps change the chunk little)."""
+    def _solve(self, T: torch.Tensor, q_t: torch.Tensor, state: torch.Tensor | None) -> IKResult:
+        """IK of ``T [..., H, 4, 4]`` from ``q_t``, seeded with ``state`` when it fits (class doc)."""
         seed = None
-        last = self.last_ik
-        if (self.reuse_solution and self.ik_mode == "parallel" and last is not None
-                and last.q.shape[:-1] == T.shape[:-2] and last.q.dtype == T.dtype and last.q.device == T.device):
-            seed = last.q
-        self.last_ik = solve_ik_sequence(self.robot, T, q_t, self.ik, q_init=seed, mode=self.ik_mode)
-        return self.last_ik.q
+        if (self._warm and state is not None and state.shape[:-1] == T.shape[:-2]
+                and state.dtype == T.dtype and state.device == T.device):
+            seed = state
+        return solve_ik_sequence_unchecked(self.robot, T, q_t, self.ik, q_init=seed, mode=self.ik_mode)
 
-    def _twist_grad(self, ctx: _Ctx, grad_q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        g = ik_pullback(self.robot, ctx.q, grad_q, self.ik.damping)
+    def _twist_grad(self, ctx: EEFContext, grad_q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        g = ik_pullback_unchecked(self.robot, ctx.q, grad_q, self.ik.damping)
         return g[..., :3], g[..., 3:]
 
 
@@ -119,14 +126,14 @@ class EEFPose(_EEFDecoder):
         Other keywords: see :class:`~nudge.decoders.base.ActionDecoder`.
     """
 
-    def _decode(self, a: torch.Tensor, q_t: torch.Tensor):
+    def _decode(self, a: torch.Tensor, q_t: torch.Tensor, state=None):
         rot = a[..., 3:]
-        q = self._solve(_pose(rotations.to_matrix(self.rotation, rot), a[..., :3]), q_t)
-        return q, _Ctx(q, rot, None, None, None)
+        ik = self._solve(_pose(rotations.to_matrix_unchecked(self.rotation, rot), a[..., :3]), q_t, state)
+        return ik.q, EEFContext(ik, ik.q, rot, None, None, None)
 
-    def _pullback(self, ctx: _Ctx, grad_q: torch.Tensor) -> torch.Tensor:
+    def _pullback(self, ctx: EEFContext, grad_q: torch.Tensor) -> torch.Tensor:
         g_p, g_w = self._twist_grad(ctx, grad_q)
-        Om = rotations.omega_jacobian(self.rotation, ctx.rot, "space")  # [..., H, 3, k]
+        Om = rotations.omega_jacobian_unchecked(self.rotation, ctx.rot, "space")  # [..., H, 3, k]
         g_r = (Om.transpose(-1, -2) @ g_w.unsqueeze(-1)).squeeze(-1)
         return torch.cat([g_p, g_r], dim=-1)
 
@@ -147,36 +154,36 @@ class EEFDelta(_EEFDecoder):
         self.frame = frame
         super().__init__(robot, rotation, **kw)
 
-    def _decode(self, a: torch.Tensor, q_t: torch.Tensor):
-        T_t = self.robot.ee_pose(q_t)
+    def _decode(self, a: torch.Tensor, q_t: torch.Tensor, state=None):
+        T_t = self.robot.ee_pose_unchecked(q_t)
         rot = a[..., 3:]
-        dR = rotations.to_matrix(self.rotation, rot)  # [..., H, 3, 3]
+        dR = rotations.to_matrix_unchecked(self.rotation, rot)  # [..., H, 3, 3]
         R_t, p_t = T_t[..., :3, :3].unsqueeze(-3), T_t[..., :3, 3].unsqueeze(-2)
         if self.frame == "base":
             R = _prefix_products(dR, left=True) @ R_t
             p = p_t + torch.cumsum(a[..., :3], dim=-2)
-            q = self._solve(_pose(R, p), q_t)
-            return q, _Ctx(q, rot, R, None, None)
+            ik = self._solve(_pose(R, p), q_t, state)
+            return ik.q, EEFContext(ik, ik.q, rot, R, None, None)
         P = _prefix_products(_pose(dR, a[..., :3]), left=False)  # dT_1 ... dT_i
         T = T_t.unsqueeze(-3) @ P
-        q = self._solve(T, q_t)
+        ik = self._solve(T, q_t, state)
         R = T[..., :3, :3]
         R_prev = torch.cat([R_t, R[..., :-1, :, :]], dim=-3)
-        return q, _Ctx(q, rot, R, T[..., :3, 3], R_prev)
+        return ik.q, EEFContext(ik, ik.q, rot, R, T[..., :3, 3], R_prev)
 
-    def _pullback(self, ctx: _Ctx, grad_q: torch.Tensor) -> torch.Tensor:
+    def _pullback(self, ctx: EEFContext, grad_q: torch.Tensor) -> torch.Tensor:
         g_p, g_w = self._twist_grad(ctx, grad_q)
         R = ctx.R
         if self.frame == "base":
-            U = _revcumsum((R.transpose(-1, -2) @ g_w.unsqueeze(-1)).squeeze(-1))
+            U = revcumsum((R.transpose(-1, -2) @ g_w.unsqueeze(-1)).squeeze(-1))
             g_dw = (R @ U.unsqueeze(-1)).squeeze(-1)
-            Om = rotations.omega_jacobian(self.rotation, ctx.rot, "space")
+            Om = rotations.omega_jacobian_unchecked(self.rotation, ctx.rot, "space")
             g_r = (Om.transpose(-1, -2) @ g_dw.unsqueeze(-1)).squeeze(-1)
-            return torch.cat([_revcumsum(g_p), g_r], dim=-1)
-        G = _revcumsum(g_p)
-        M = _revcumsum(torch.linalg.cross(ctx.p, g_p) + g_w)
+            return torch.cat([revcumsum(g_p), g_r], dim=-1)
+        G = revcumsum(g_p)
+        M = revcumsum(torch.linalg.cross(ctx.p, g_p) + g_w)
         g_dp = (ctx.R_prev.transpose(-1, -2) @ G.unsqueeze(-1)).squeeze(-1)
         g_xi = (R.transpose(-1, -2) @ (M - torch.linalg.cross(ctx.p, G)).unsqueeze(-1)).squeeze(-1)
-        Om = rotations.omega_jacobian(self.rotation, ctx.rot, "body")
+        Om = rotations.omega_jacobian_unchecked(self.rotation, ctx.rot, "body")
         g_r = (Om.transpose(-1, -2) @ g_xi.unsqueeze(-1)).squeeze(-1)
         return torch.cat([g_dp, g_r], dim=-1)

@@ -2,14 +2,14 @@
 
 ``JointPose``:  ``q_{t+i} = a_i``;                    pull-back: identity.
 ``JointDelta``: ``q_{t+i} = q_t + sum_{j<=i} a_j``;   pull-back: ``dC/da_j = sum_{i>=j} dC/dq_i``
-(a reverse cumulative sum, computed as ``total - cumsum + g``).
+(a reverse cumulative sum, :func:`~nudge.decoders.base.revcumsum`).
 """
 
 from __future__ import annotations
 
 import torch
 
-from .base import ActionDecoder
+from .base import ActionDecoder, revcumsum
 
 __all__ = ["JointPose", "JointDelta"]
 
@@ -21,7 +21,7 @@ class JointPose(ActionDecoder):
         self.native_dim = robot.n_q
         super().__init__(robot, **kw)
 
-    def _decode(self, a: torch.Tensor, q_t: torch.Tensor):
+    def _decode(self, a: torch.Tensor, q_t: torch.Tensor, state=None):
         return a, None
 
     def _pullback(self, ctx, grad_q: torch.Tensor) -> torch.Tensor:
@@ -35,8 +35,8 @@ class JointDelta(ActionDecoder):
         self.native_dim = robot.n_q
         super().__init__(robot, **kw)
 
-    def _decode(self, a: torch.Tensor, q_t: torch.Tensor):
+    def _decode(self, a: torch.Tensor, q_t: torch.Tensor, state=None):
         return q_t.unsqueeze(-2) + torch.cumsum(a, dim=-2), None
 
     def _pullback(self, ctx, grad_q: torch.Tensor) -> torch.Tensor:
-        return grad_q.sum(-2, keepdim=True) - torch.cumsum(grad_q, dim=-2) + grad_q
+        return revcumsum(grad_q)

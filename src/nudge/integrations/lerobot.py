@@ -29,6 +29,7 @@ from typing import Any, Callable, Sequence
 import torch
 
 from ..decoders.normalize import Normalizer
+from ..samplers.reencode import flow_clean_estimate, flow_velocity, step_index_of_flow_time
 from .diffusers import GuidedScheduler
 
 __all__ = ["attach", "Attachment", "action_normalizer", "state_normalizer", "normalizer_from_lerobot"]
@@ -68,6 +69,9 @@ def state_normalizer(policy_or_config, dataset_stats: dict) -> Normalizer:
 class Attachment:
     """A live attachment; :meth:`detach` (or leaving the ``with`` block) restores the policy.
 
+    Each ``predict_action_chunk`` call is one sampling run: ``q_t`` is read from its
+    observation and handed to the hooks, and the decoder's warm start starts cold.
+
     Attributes:
         kind: ``"diffusion"`` or ``"flow"``.
         q_t: the joints read from the latest observation ``[B, n_q]``.
@@ -79,6 +83,8 @@ class Attachment:
         self.q_from_state = q_from_state
         self.q_t: torch.Tensor | None = None
         self.infos: list = []
+        self._state = None  # the decoder's warm start within the current chunk's sampling run
+        self._scheduler: GuidedScheduler | None = None
         self.attached = False
         self._saved: list[tuple[object, str, bool, object]] = []
 
@@ -94,11 +100,12 @@ class Attachment:
 
         def predict_action_chunk(batch, *args, **kwargs):
             state = batch["observation.state"]
-            self.q_t = self.q_from_state(state[:, -1] if state.ndim == 3 else state)
-            self.infos = []
+            q_t = self.q_from_state(state[:, -1] if state.ndim == 3 else state)
+            # one sampling run per call: its q_t, its decoder warm start, its infos
+            self.q_t, self.infos, self._state = q_t, [], None
             if self.kind == "diffusion":
-                scheduler = self.policy.diffusion.noise_scheduler
-                scheduler.q_t = self.q_t
+                scheduler = self._scheduler.with_q_t(q_t)
+                self.policy.diffusion.noise_scheduler = scheduler
                 self.infos = scheduler.infos
             return original(batch, *args, **kwargs)
 
@@ -107,29 +114,31 @@ class Attachment:
     def _wrap_denoise_step(self):
         model = self.policy.model
         original = model.denoise_step
-        K_default = int(self.policy.config.num_inference_steps)
+        K = int(self.policy.config.num_inference_steps)
 
         def denoise_step(*args, **kwargs):
             v = original(*args, **kwargs)
             x_t, t = kwargs["x_t"], kwargs["timestep"]
             t0 = float(t.reshape(-1)[0])
-            K = K_default
-            k = int(round(t0 * K))
+            k = step_index_of_flow_time(t0, K)
             if self.q_t is None or t0 <= 0 or not 1 <= k <= K:
                 return v
-            A0_hat = x_t - t.reshape(-1, 1, 1).to(v.dtype) * v
-            A0_tilde, info = self.guide(A0_hat, self.q_t.to(A0_hat.dtype), step=k, num_steps=K)
+            t_b = t.reshape(-1, 1, 1).to(v.dtype)
+            A0_hat = flow_clean_estimate(x_t, v, t_b)
+            A0_tilde, info = self.guide(A0_hat, self.q_t.to(A0_hat.dtype), step=k, num_steps=K, state=self._state)
+            self._state = info.state
             self.infos.append(info)
             if A0_tilde is A0_hat:
                 return v
-            return (x_t - A0_tilde) / t.reshape(-1, 1, 1).to(v.dtype)
+            return flow_velocity(x_t, A0_tilde, t_b)
 
         self._patch(model, "denoise_step", denoise_step)
 
     def _attach(self) -> "Attachment":
         if self.kind == "diffusion":
             model = self.policy.diffusion
-            self._patch(model, "noise_scheduler", GuidedScheduler(model.noise_scheduler, self.guide))
+            self._scheduler = GuidedScheduler(model.noise_scheduler, self.guide)
+            self._patch(model, "noise_scheduler", self._scheduler)
         else:
             self._wrap_denoise_step()
         self._wrap_predict()

@@ -11,12 +11,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Iterable, Sequence
 
-import numpy as np
 import torch
 import yaml
 
 from .._checks import check_tensor
 from .description import JointInfo, KinematicTree, parse_urdf
+from .ee import EndEffector
 from .kinematics import Kinematics, SphereCentersFunction
 from .spheres import Payload, CollisionSphere, load_spheres, save_spheres
 
@@ -59,7 +59,7 @@ class Robot:
         self.ee_link = ee
         self.kinematics = Kinematics(tree, list(self.spheres))
         self._ee_index = tree.link_names.index(ee)
-        self._radii: dict[tuple, torch.Tensor] = {}
+        self._ee = EndEffector(self) if int(tree.link_frame[self._ee_index]) >= 0 else None
 
     # ----------------------------------------------------------------- description
     @property
@@ -135,7 +135,9 @@ class Robot:
         q = self.check_q(q)
         if link not in self.link_names:
             raise ValueError(f"unknown link {link!r}; links: {self.link_names}")
-        li = self.link_names.index(link)
+        return self._link_pose(q, self.link_names.index(link))
+
+    def _link_pose(self, q: torch.Tensor, li: int) -> torch.Tensor:
         T_frame_link = self.kinematics.consts(q.dtype, q.device).T_frame_link[li]
         f = int(self.tree.link_frame[li])
         if f < 0:
@@ -144,26 +146,38 @@ class Robot:
 
     def ee_pose(self, q: torch.Tensor) -> torch.Tensor:
         """``q [..., n_q]`` -> ``T_base_ee [..., 4, 4]`` of :attr:`ee_link`."""
-        return self.link_pose(q, self.ee_link)
+        return self.ee_pose_unchecked(self.check_q(q))
+
+    def ee_pose_unchecked(self, q: torch.Tensor) -> torch.Tensor:
+        """The kernel of :meth:`ee_pose` (``q [..., n_q]`` trusted: nothing checked)."""
+        return self._link_pose(q, self._ee_index)
+
+    @property
+    def end_effector(self) -> EndEffector:
+        """Pose and Jacobian kernels of :attr:`ee_link` (:class:`~nudge.robot.ee.EndEffector`).
+
+        Raises:
+            ValueError: the EE link is fixed to the base (no joint moves it).
+        """
+        if self._ee is None:
+            raise ValueError(f"ee_link {self.ee_link!r} of {self.name!r} is fixed to the base: "
+                             f"no joint moves it, so its Jacobian and IK are undefined")
+        return self._ee
 
     def ee_jacobian(self, q: torch.Tensor) -> torch.Tensor:
         """Geometric Jacobian of :attr:`ee_link`, ``[..., 6, n_q]``, base frame.
 
         Rows 0-2: linear velocity of the EE origin; rows 3-5: angular velocity
-        (``z_k`` for revolute ancestors, 0 for prismatic ones).
+        (``z_k`` for revolute ancestors, 0 for prismatic ones); zero for an EE fixed to
+        the base. Computed by :meth:`EndEffector.jacobian_t` (the kernel IK uses too).
         """
         q = self.check_q(q)
-        kin = self.kinematics
-        c = kin.consts(q.dtype, q.device)
-        T = kin.frame_poses(q)
-        f = int(self.tree.link_frame[self._ee_index])
-        T_ee = (T[..., f, :, :] if f >= 0 else c.eye4) @ c.T_frame_link[self._ee_index]
-        J_lin = kin.point_jacobian(T, T_ee[..., None, :3, 3], np.array([f]))[..., 0, :, :]
-        anc = kin.ancestors(f)[0]
-        z = T[..., :3, 2]  # [..., F, 3] joint axes (frames are canonical: axis = local z)
-        w = (torch.as_tensor(anc, dtype=q.dtype, device=q.device) * c.rev)[:, None]
-        J_ang = (z * w).transpose(-1, -2) @ c.q_map
-        return torch.cat([J_lin, J_ang], dim=-2)
+        if self._ee is None:
+            return q.new_zeros(*q.shape[:-1], 6, self.n_q)
+        ee = self._ee
+        c = ee.consts(q.dtype, q.device)
+        Jt = ee.jacobian_t(c, *ee.pose(q.reshape(-1, self.n_q), c))
+        return Jt.transpose(-1, -2).reshape(*q.shape[:-1], 6, self.n_q)
 
     def sphere_centers(self, q: torch.Tensor) -> torch.Tensor:
         """``q [..., n_q]`` -> sphere centres ``p_base [..., S, 3]``.

@@ -66,14 +66,23 @@ def initial_noise(shape: tuple[int, ...] | None, noise: torch.Tensor | None, gen
 
 
 def apply_guide(guide, A0_hat: torch.Tensor, q_t: torch.Tensor | None, k: int, K: int,
-                trace: Trace | None) -> torch.Tensor:
-    """``A0_tilde`` from the guide (or ``A0_hat`` without one), recording the step."""
-    A0_tilde, info = (A0_hat, None) if guide is None else guide(A0_hat, q_t, step=k, num_steps=K)
+                trace: Trace | None, state: Any = None) -> tuple[torch.Tensor, Any]:
+    """``(A0_tilde, state)`` from the guide (``(A0_hat, state)`` without one), recording the step.
+
+    ``state`` is the decoder's warm start, threaded through one sampling run (None at
+    its start). The trace's clearance is an explicit, separate evaluation of
+    ``A0_tilde`` (:meth:`nudge.Guide.evaluate`) that reads nothing the run keeps, so a
+    traced run returns exactly what an untraced one does.
+    """
+    if guide is None:
+        A0_tilde, info = A0_hat, None
+    else:
+        A0_tilde, info = guide(A0_hat, q_t, step=k, num_steps=K, state=state)
     if trace is not None:
         trace.steps.append(k)
         trace.A0_hat.append(A0_hat)
         trace.A0_tilde.append(A0_tilde)
         active = info is not None and info.active
         trace.cost.append(info.cost_before if active else None)
-        trace.min_clearance.append(info.min_clearance if active else None)
-    return A0_tilde
+        trace.min_clearance.append(guide.evaluate(A0_tilde, q_t, state).min_clearance if active else None)
+    return A0_tilde, (state if info is None else info.state)

@@ -21,6 +21,7 @@ import torch
 
 from ._resolve import resolve_schedule
 from .common import Trace, initial_noise
+from .reencode import ddim_coefficients, step_index
 from .schedule import guided_estimate
 
 __all__ = ["ddim_sample"]
@@ -56,17 +57,15 @@ def ddim_sample(denoiser, cond: Any = None, q_t: torch.Tensor | None = None, gui
     ts = sched.timesteps(num_steps)
     ratio = sched.num_train_timesteps // num_steps
     one = torch.tensor(1.0) if sched.set_alpha_to_one else sched.alphas_cumprod[0]
+    state = None  # the decoder's warm start, for this run only
     for i, t in enumerate(ts):
-        k = num_steps - i
-        A0, eps, out = guided_estimate(sched, denoiser, x, t, cond, guide, q_t, k, num_steps, trace)
+        k = step_index(i, num_steps)
+        A0, eps, out, state = guided_estimate(sched, denoiser, x, t, cond, guide, q_t, k, num_steps, trace, state)
         prev = t - ratio
-        a_t = sched.alphas_cumprod[t]
-        a_prev = sched.alphas_cumprod[prev] if prev >= 0 else one
-        var = ((1 - a_prev) / (1 - a_t)) * (1 - a_t / a_prev)
-        std = eta * var ** 0.5
-        x = a_prev ** 0.5 * A0 + (1 - a_prev - std ** 2) ** 0.5 * eps
+        c = ddim_coefficients(sched.alphas_cumprod[t], sched.alphas_cumprod[prev] if prev >= 0 else one, eta)
+        x = c.c0 * A0 + c.c_eps * eps
         if eta > 0:
-            x = x + std * torch.randn(out.shape, generator=generator, dtype=out.dtype, device=out.device)
+            x = x + c.std * torch.randn(out.shape, generator=generator, dtype=out.dtype, device=out.device)
         if trace is not None:
             trace.timesteps.append(t)
             trace.x.append(x)

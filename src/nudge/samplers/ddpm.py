@@ -18,6 +18,7 @@ import torch
 
 from ._resolve import resolve_schedule
 from .common import Trace, initial_noise
+from .reencode import ddpm_coefficients, step_index
 from .schedule import guided_estimate
 
 __all__ = ["ddpm_sample"]
@@ -32,19 +33,16 @@ def ddpm_sample(denoiser, cond: Any = None, q_t: torch.Tensor | None = None, gui
     x = initial_noise(shape, noise, generator, dtype, device)
     trace = Trace() if return_trace else None
     ts = sched.timesteps(num_steps)
+    state = None  # the decoder's warm start, for this run only
     for i, t in enumerate(ts):
-        k = num_steps - i
-        A0, _, out = guided_estimate(sched, denoiser, x, t, cond, guide, q_t, k, num_steps, trace)
+        k = step_index(i, num_steps)
+        A0, _, out, state = guided_estimate(sched, denoiser, x, t, cond, guide, q_t, k, num_steps, trace, state)
         prev = ts[i + 1] if i + 1 < len(ts) else -1
-        a_t, a_prev = sched.alphas_cumprod[t], sched.abar(prev)
-        b_t, b_prev = 1 - a_t, 1 - a_prev
-        alpha = a_t / a_prev
-        beta = 1 - alpha
-        x = (a_prev ** 0.5 * beta) / b_t * A0 + alpha ** 0.5 * b_prev / b_t * x
+        c = ddpm_coefficients(sched.alphas_cumprod[t], sched.abar(prev), sched.variance_type)
+        x = c.c0 * A0 + c.c_x * x
         if t > 0:
             z = torch.randn(out.shape, generator=generator, dtype=out.dtype, device=out.device)
-            var = torch.clamp(b_prev / b_t * beta, min=1e-20) if sched.variance_type == "fixed_small" else beta
-            x = x + var ** 0.5 * z
+            x = x + c.var ** 0.5 * z
         if trace is not None:
             trace.timesteps.append(t)
             trace.x.append(x)

@@ -21,6 +21,7 @@ from typing import Any
 import torch
 
 from .common import Trace, apply_guide, initial_noise
+from .reencode import flow_clean_estimate, flow_reencode, step_index
 
 __all__ = ["flow_sample"]
 
@@ -46,20 +47,21 @@ def flow_sample(denoiser, cond: Any = None, q_t: torch.Tensor | None = None, gui
     x = initial_noise(shape, noise, generator, dtype, device)
     trace = Trace() if return_trace else None
     dt = -1.0 / num_steps
+    state = None  # the decoder's warm start, for this run only
     for i in range(num_steps):
-        k = num_steps - i
+        k = step_index(i, num_steps)
         t = 1.0 + i * dt
         t_next = 1.0 + (i + 1) * dt if i + 1 < num_steps else 0.0
         t_model = 1.0 - t if flip else t
         v = denoiser(x, torch.full((x.shape[0],), t_model, dtype=x.dtype, device=x.device), cond)
         if flip:
             v = -v
-        A0_hat = x - t * v
-        A0 = apply_guide(guide, A0_hat, q_t, k, num_steps, trace)
+        A0_hat = flow_clean_estimate(x, v, t)
+        A0, state = apply_guide(guide, A0_hat, q_t, k, num_steps, trace, state)
         if A0 is A0_hat:
             x = x + dt * v
         else:
-            x = (t_next / t) * x + ((t - t_next) / t) * A0
+            x = flow_reencode(x, A0, t, t_next)
         if trace is not None:
             trace.timesteps.append(t)
             trace.x.append(x)

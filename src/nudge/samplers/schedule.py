@@ -127,16 +127,17 @@ class DiffusionSchedule:
 
 
 def guided_estimate(sched: DiffusionSchedule, denoiser, x: torch.Tensor, t: int, cond, guide, q_t, k: int, K: int,
-                    trace) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """One diffusion step's clean estimate: ``(A0, eps, model output)``.
+                    trace, state=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, object]:
+    """One diffusion step's clean estimate: ``(A0, eps, model output, state)``.
 
     ``A0 = clip(guide(clip(A0_hat)))`` (the guide and its clip only where it acts), with the
-    model's noise estimate ``eps`` kept as it is (SPEC section 3).
+    model's noise estimate ``eps`` kept as it is (SPEC section 3); ``state`` is the
+    decoder's warm start in and out (:func:`nudge.samplers.common.apply_guide`).
     """
     from .common import apply_guide
 
     out = denoiser(x, torch.full((x.shape[0],), t, dtype=torch.long, device=x.device), cond)
     A0_hat, eps = sched.split(x, out, t)
     A0_hat = sched.clip(A0_hat)
-    A0 = apply_guide(guide, A0_hat, q_t, k, K, trace)
-    return (A0 if A0 is A0_hat else sched.clip(A0)), eps, out
+    A0, state = apply_guide(guide, A0_hat, q_t, k, K, trace, state)
+    return (A0 if A0 is A0_hat else sched.clip(A0)), eps, out, state
