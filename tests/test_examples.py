@@ -19,7 +19,8 @@ def test_readme_quick_start_runs_and_lowers_the_cost():
     env: dict = {}
     exec(compile(block, "README quick start", "exec"), env)
     info = env["info"]
-    assert float(info.cost_before) > 0 and float(info.cost_after) < float(info.cost_before)
+    after = env["guide"].evaluate(env["A0_tilde"], env["q_t"]).cost
+    assert float(info.cost_before) > 0 and float(after) < float(info.cost_before)
     assert env["A0_tilde"].shape == (1, 16, 7)
 
 
