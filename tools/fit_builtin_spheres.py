@@ -39,11 +39,11 @@ import trimesh
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from nudge.robot.spheres import Sphere, load_spheres, save_spheres  # noqa: E402
+from nudge.robot.spheres import CollisionSphere, load_spheres, save_spheres  # noqa: E402
 from nudge.robot.spherize import (  # noqa: E402
     FitConfig, evaluate_spheres, fit_spheres, spheres_by_link, summarize_reports,
 )
-from nudge.robot.spherize_cli import format_reports, urdf_collision_meshes  # noqa: E402
+from nudge.cli.spherize import format_reports, urdf_collision_meshes  # noqa: E402
 
 ASSETS = REPO / "src" / "nudge" / "robot" / "assets"
 CUROBO = REPO.parent / "shared" / "reference" / "curobo_franka" / "franka.yml"
@@ -90,7 +90,7 @@ def fit_panda() -> None:
     urdf = _panda_urdf()
     meshes = urdf_collision_meshes(urdf, PANDA_LINKS)
     sources = _collision_sources(urdf)
-    spheres: list[Sphere] = []
+    spheres: list[CollisionSphere] = []
     fitted: dict[str, str] = {}  # mesh file -> first link fitted on it
     notes: dict[str, str] = {}
     for link in PANDA_LINKS:
@@ -101,7 +101,7 @@ def fit_panda() -> None:
             T = origin @ np.linalg.inv(sources[first][1])
             for s in spheres_by_link(spheres)[first]:
                 c = (T @ np.r_[s.center, 1.0])[:3]
-                spheres.append(Sphere(link, tuple(float(v) for v in c), s.radius))
+                spheres.append(CollisionSphere(link, tuple(float(v) for v in c), s.radius))
             notes[link] = f"carried over from {first} by its collision origin"
         else:
             fit = fit_spheres(meshes[link], link, cfg)
@@ -226,7 +226,7 @@ UR5E_SEGMENTS = [
 ]
 
 
-def _segment_spheres(link, a, b, R, kind) -> list[Sphere]:
+def _segment_spheres(link, a, b, R, kind) -> list[CollisionSphere]:
     """Spheres covering a capsule (or a flat-ended cylinder) from ``a`` to ``b`` of radius ``R``.
 
     Centres are evenly spaced by ``s <= R`` along the axis; radius ``sqrt(R^2 + (s/2)^2)``
@@ -237,7 +237,7 @@ def _segment_spheres(link, a, b, R, kind) -> list[Sphere]:
     a, b = np.asarray(a, float), np.asarray(b, float)
     L = float(np.linalg.norm(b - a))
     if kind == "sphere" or L == 0.0:
-        return [Sphere(link, tuple(a.tolist()), R)]
+        return [CollisionSphere(link, tuple(a.tolist()), R)]
     if kind == "cylinder":
         n = max(1, math.ceil(L / R - 1e-9))
         s = L / n
@@ -248,7 +248,7 @@ def _segment_spheres(link, a, b, R, kind) -> list[Sphere]:
         s = L / n
         t = np.arange(n + 1) / n
         r = math.hypot(R, s / 2)
-    return [Sphere(link, tuple(float(v) for v in a + ti * (b - a)), round(r, 6)) for ti in t]
+    return [CollisionSphere(link, tuple(float(v) for v in a + ti * (b - a)), round(r, 6)) for ti in t]
 
 
 def _segment_mesh(a, b, R, kind) -> trimesh.Trimesh:
@@ -269,7 +269,7 @@ def _segment_mesh(a, b, R, kind) -> trimesh.Trimesh:
 
 
 def fit_ur5e() -> None:
-    spheres: list[Sphere] = []
+    spheres: list[CollisionSphere] = []
     rows = []
     for k, (link, a, b, R, kind, _) in enumerate(UR5E_SEGMENTS):
         seg = _segment_spheres(link, a, b, R, kind)
