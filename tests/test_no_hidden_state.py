@@ -269,3 +269,15 @@ def test_guided_scheduler_takes_q_t_as_an_argument(scene):
         guided.q_t = q_t
     nxt = guided.with_q_t(q_t + 0.1)
     assert nxt.inner is guided.inner and torch.equal(nxt.q_t, q_t + 0.1) and torch.equal(guided.q_t, q_t)
+
+
+@pytest.mark.parametrize("kind", ["joint_delta", "eef_delta_base"])
+def test_a_guide_pickles_for_worker_processes(scene, kind):
+    import pickle
+
+    robot, cost, q_t = scene
+    decoder, A = _decoder_and_target(robot, kind, q_t)
+    guide = nudge.Guide(nudge.CollisionCost(robot, cost.world, d_safe=0.03, substeps=2), decoder, w=0.05)
+    out, info = guide(A, q_t, 1, K)
+    copy_out, copy_info = pickle.loads(pickle.dumps(guide))(A, q_t, 1, K)
+    assert info.active and torch.equal(out, copy_out)

@@ -21,6 +21,8 @@ and ``s`` to ``q_b``.
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 
 import torch
@@ -28,7 +30,7 @@ import torch
 from nudge._consts import ConstCache
 from ._checks import check_tensor, is_compiling
 from .robot.model import Robot
-from .world.base import SDF
+from .world.base import SDF, distance_kernel
 
 __all__ = ["CollisionCost", "CostDiagnostics"]
 
@@ -67,6 +69,14 @@ class CostDiagnostics:
         return torch.nonzero(hit).flatten().tolist()
 
 
+def _threshold(robot: Robot, d_safe: float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return robot.radii(dtype, device) + d_safe
+
+
+def _cast(x: torch.Tensor, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return x.to(dtype=dtype, device=device)
+
+
 class CollisionCost:
     """Hinge-squared whole-body collision cost (module doc has the math).
 
@@ -93,8 +103,7 @@ class CollisionCost:
         self.world = world
         self.d_safe = float(d_safe)
         self.substeps = substeps
-        radii = robot.radii
-        self._threshold = ConstCache(lambda dtype, device: radii(dtype, device) + self.d_safe)  # [S] d_safe + r
+        self._threshold = ConstCache(functools.partial(_threshold, robot, self.d_safe))  # [S] d_safe + r
         self._interp: dict[int, ConstCache[torch.Tensor]] = {}  # per chunk length
 
     # ----------------------------------------------------------------- helpers
@@ -121,7 +130,7 @@ class CollisionCost:
                     W[i * n + k, i] = 1.0 - s
                     W[i * n + k, i + 1] += s
             W[-1, -1] = 1.0
-            cache = self._interp[n_in] = ConstCache(lambda dt, dev: W.to(dtype=dt, device=dev))
+            cache = self._interp[n_in] = ConstCache(functools.partial(_cast, W))
         return cache(dtype, device)
 
     def _dense(self, q: torch.Tensor, q_start: torch.Tensor | None):
@@ -159,7 +168,7 @@ class CollisionCost:
         qd, W, with_start = self._dense(q, q_start)
         kin = self.robot.kinematics
         p, T = kin.sphere_centers_and_frames(qd)  # [..., Hd, S, 3]
-        dist, grad = self.world.distance(p)
+        dist, grad = distance_kernel(self.world)(p)  # centres from trusted q: no re-check
         h = torch.relu(self._threshold(q.dtype, q.device) - dist)  # [..., Hd, S]
         value = (h * h).sum((-1, -2))
         # The pull-back is linear: scale by -2 on the small [..., Hd, n_q] result.

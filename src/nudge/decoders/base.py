@@ -17,6 +17,8 @@ Action handling shared by all decoders (:class:`ActionDecoder`):
 
 from __future__ import annotations
 
+import functools
+
 from typing import Any, Protocol, Sequence, runtime_checkable
 
 import numpy as np
@@ -34,6 +36,12 @@ __all__ = ["Decoder", "ActionDecoder", "revcumsum"]
 def revcumsum(x: torch.Tensor) -> torch.Tensor:
     """``sum_{i>=j} x_i`` along dim -2 (the pull-back of a cumulative sum over chunk steps)."""
     return x.sum(-2, keepdim=True) - torch.cumsum(x, dim=-2) + x
+
+
+def _affine_consts(alpha, beta, dims, dtype: torch.dtype, device: torch.device):
+    """``(alpha [k], beta [k], arm dims [k] long)`` in ``dtype`` on ``device``."""
+    return (torch.as_tensor(alpha, dtype=dtype, device=device), torch.as_tensor(beta, dtype=dtype, device=device),
+            torch.as_tensor(dims, dtype=torch.long, device=device))
 
 
 @runtime_checkable
@@ -126,10 +134,7 @@ class ActionDecoder:
         self._alpha = norm.scale[dims] * scale
         self._beta = norm.offset[dims] * scale
         self._affine = not (np.all(self._alpha == 1.0) and np.all(self._beta == 0.0))
-        alpha, beta = self._alpha, self._beta
-        self._c = ConstCache(lambda dtype, device: (torch.as_tensor(alpha, dtype=dtype, device=device),
-                                                    torch.as_tensor(beta, dtype=dtype, device=device),
-                                                    torch.as_tensor(dims, dtype=torch.long, device=device)))
+        self._c = ConstCache(functools.partial(_affine_consts, self._alpha, self._beta, dims))
 
     # ------------------------------------------------------------------ helpers
 

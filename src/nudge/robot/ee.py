@@ -17,6 +17,8 @@ device, never checked here (the public :class:`~nudge.Robot` methods check).
 
 from __future__ import annotations
 
+import functools
+
 from typing import NamedTuple
 
 import torch
@@ -35,6 +37,19 @@ class EEConsts(NamedTuple):
     q_map_T: torch.Tensor | None  # [n_q, F] (None: identity)
     lo: torch.Tensor  # [n_q] lower joint limits
     hi: torch.Tensor  # [n_q] upper joint limits
+
+
+def _build(T_frame_ee, simple: bool, identity: bool, anc, rev, q_map, lo, hi, dtype: torch.dtype,
+           device: torch.device) -> EEConsts:
+    kw = dict(dtype=dtype, device=device)
+    return EEConsts(
+        T_frame_ee=torch.as_tensor(T_frame_ee, **kw),
+        lin_rev=None if simple else (anc * rev)[:, None].to(**kw),
+        lin_pri=None if simple else (anc * (1 - rev))[:, None].to(**kw),
+        q_map_T=None if identity else q_map.T.to(**kw),
+        lo=lo.to(**kw),
+        hi=hi.to(**kw),
+    )
 
 
 class EndEffector:
@@ -66,18 +81,7 @@ class EndEffector:
         T_frame_ee = kin.T_frame_link[li]
         lo, hi = robot.lower_limits, robot.upper_limits
 
-        def build(dtype: torch.dtype, device: torch.device) -> EEConsts:
-            kw = dict(dtype=dtype, device=device)
-            return EEConsts(
-                T_frame_ee=torch.as_tensor(T_frame_ee, **kw),
-                lin_rev=None if simple else (anc * rev)[:, None].to(**kw),
-                lin_pri=None if simple else (anc * (1 - rev))[:, None].to(**kw),
-                q_map_T=None if identity else q_map.T.to(**kw),
-                lo=lo.to(**kw),
-                hi=hi.to(**kw),
-            )
-
-        self.consts = ConstCache(build)
+        self.consts = ConstCache(functools.partial(_build, T_frame_ee, simple, identity, anc, rev, q_map, lo, hi))
 
     def pose(self, q: torch.Tensor, c: EEConsts | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``q [N, n_q]`` -> frame poses ``T [N, F, 4, 4]`` and the EE's ``T3 = [R | p] [N, 3, 4]``."""

@@ -31,18 +31,28 @@ without ever forming ``J`` (see :meth:`Kinematics.pullback` for how the sums are
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from nudge._consts import EAGER_DTYPES, build_constants
+from nudge._consts import ConstCache
 from .description import KinematicTree
 from .spheres import CollisionSphere
 
 _CPU = torch.device("cpu")
 
 __all__ = ["Kinematics", "SphereCentersFunction"]
+
+
+def _build_consts(arrays: dict, dtype: torch.dtype, device: torch.device) -> "_Consts":
+    return _Consts(**{k: torch.as_tensor(v, dtype=dtype, device=device) for k, v in arrays.items()})
+
+
+def _build_index(values: np.ndarray, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return torch.as_tensor(values, dtype=torch.long, device=device)
 
 
 def _rot_z_to(a: np.ndarray) -> np.ndarray:
@@ -144,27 +154,11 @@ class Kinematics:
             sphere_r=np.array([s.radius for s in spheres]),
             subtree=sub, T_frame_link=self.T_frame_link, eye4=np.eye(4),
         )
-        self._cache: dict[tuple, _Consts] = {}
-        self._idx_cache: dict[tuple, torch.Tensor] = {}
-        for dt in EAGER_DTYPES:  # never first built inside a compiled trace (nudge._consts)
-            self.consts(dt, _CPU)
-        self._index("link", self.tree.link_frame + 1, _CPU)
+        self.consts = ConstCache(functools.partial(_build_consts, self._np))  # _Consts per (dtype, device)
+        self._link_index = ConstCache(functools.partial(_build_index, self.tree.link_frame + 1), eager=False)
+        self._link_index(torch.long, _CPU)  # built now, never inside a compiled trace
 
     # ------------------------------------------------------------------ constants
-    def consts(self, dtype: torch.dtype, device: torch.device) -> _Consts:
-        """The engine's constants in ``dtype`` on ``device`` (cached).
-
-        Made outside inference mode, so constants first built inside
-        ``torch.inference_mode()`` still work in autograd graphs later.
-        """
-        key = (dtype, device)
-        c = self._cache.get(key)
-        if c is None:
-            c = build_constants(lambda: _Consts(**{k: torch.as_tensor(v, dtype=dtype, device=device)
-                                                   for k, v in self._np.items()}))
-            self._cache[key] = c
-        return c
-
     def ancestors(self, frames) -> np.ndarray:
         """``[P, F]`` float mask: 1 where frame ``k`` is ``frames[p]`` or one of its ancestors
         (the joints that move anything riding on ``frames[p]``; -1, the base, has none)."""
@@ -175,14 +169,6 @@ class Kinematics:
                 out[i, f] = 1.0
                 f = self.frame_parent[f]
         return out
-
-    def _index(self, name: str, values: np.ndarray, device: torch.device) -> torch.Tensor:
-        key = (name, device)
-        idx = self._idx_cache.get(key)
-        if idx is None:
-            idx = self._idx_cache[key] = build_constants(lambda: torch.as_tensor(values, dtype=torch.long,
-                                                                                 device=device))
-        return idx
 
     # ------------------------------------------------------------------ FK
     def frame_poses(self, q: torch.Tensor) -> torch.Tensor:
@@ -213,7 +199,7 @@ class Kinematics:
         c = self.consts(q.dtype, q.device)
         T = self.frame_poses(q)
         T = torch.cat([c.eye4.expand(*q.shape[:-1], 1, 4, 4), T], dim=-3)  # index 0: the base
-        idx = self._index("link", self.tree.link_frame + 1, q.device)
+        idx = self._link_index(torch.long, q.device)
         return T.index_select(-3, idx) @ c.T_frame_link
 
     # ------------------------------------------------------------------ spheres

@@ -11,7 +11,7 @@ from typing import Protocol, runtime_checkable
 
 import torch
 
-__all__ = ["SDF", "EmptyWorld"]
+__all__ = ["SDF", "EmptyWorld", "distance_kernel"]
 
 
 @runtime_checkable
@@ -59,5 +59,12 @@ class EmptyWorld:
         dist = torch.full(points.shape[:-1], float("inf"), dtype=points.dtype, device=points.device)
         return dist, torch.zeros_like(points)
 
+    distance_unchecked = distance
+
     def __repr__(self) -> str:
         return f"EmptyWorld({self.reason!r})"
+
+
+def distance_kernel(world: SDF):
+    """``world.distance_unchecked`` where the field has one, else its ``distance``."""
+    return getattr(world, "distance_unchecked", None) or world.distance

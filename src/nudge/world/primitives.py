@@ -36,6 +36,7 @@ import torch
 
 from nudge._checks import check_finite, check_tensor, is_compiling
 from nudge.rotations import quaternion_to_matrix
+from nudge.world.base import distance_kernel
 from nudge.world.batched import (
     _EPS,
     IDENTITY,
@@ -147,7 +148,12 @@ class AnalyticSDF:
 
     def distance(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``points [..., 3]`` (world) -> ``(dist [...], grad [..., 3])``, same dtype/device."""
-        shape = check_points(points).shape
+        return self.distance_unchecked(check_points(points))
+
+    def distance_unchecked(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The kernel of :meth:`distance` (``points [..., 3]`` trusted: finite, floating;
+        nothing checked, no host synchronisation)."""
+        shape = points.shape
         dist, grad = self._query(points.reshape(-1, 3).T, True)
         return dist.reshape(shape[:-1]), grad.reshape(shape)
 
@@ -157,10 +163,11 @@ class AnalyticSDF:
 
 def query_columns(sdf: object, P: torch.Tensor, rows: bool) -> tuple[torch.Tensor, torch.Tensor]:
     """Query a composite's child with columns ``P [3, N]``: analytic fields skip the
-    re-validation, any other SDF gets ``P.T`` through its public ``distance``."""
+    re-validation, any other SDF gets ``P.T`` through its kernel (``distance_unchecked``,
+    else its public ``distance``)."""
     if isinstance(sdf, AnalyticSDF):
         return sdf._query(P, rows)
-    dist, grad = sdf.distance(P.T)  # type: ignore[attr-defined]
+    dist, grad = distance_kernel(sdf)(P.T)  # type: ignore[arg-type]
     return dist, grad if rows else grad.T
 
 

@@ -292,7 +292,12 @@ class VoxelESDF:
 
         ``grad`` may be a non-contiguous view (it is computed component-major).
         """
-        shape = check_points(points).shape
+        return self.distance_unchecked(check_points(points))
+
+    def distance_unchecked(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The kernel of :meth:`distance` (``points [..., 3]`` trusted: finite, floating).
+        No host synchronisation, except the bounds test of ``oob="raise"``."""
+        shape = points.shape
         P = points.reshape(-1, 3)
         consts = self._tables(P.dtype, P.device)
         if self.oob == "raise":

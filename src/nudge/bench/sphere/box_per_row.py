@@ -57,3 +57,5 @@ class BoxPerRow:
         Q = rel.abs() - self.half.to(points).view(view)
         dist, g = box_core(Q.unsqueeze(-1))                  # [..., 1, 1], [..., 3, 1]
         return dist[..., 0, 0], g[..., 0] * torch.sign(rel)
+
+    distance_unchecked = distance  # no value checks to skip

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from nudge.world.base import distance_kernel
 from nudge.world.service.snapshot import Snapshot, no_map
 
 __all__ = ["LiveWorld"]
@@ -37,3 +38,7 @@ class LiveWorld:
 
     def distance(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.current.world.distance(points)
+
+    def distance_unchecked(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The pinned world's kernel (see :class:`~nudge.world.SDF`)."""
+        return distance_kernel(self.current.world)(points)
