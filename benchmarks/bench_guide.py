@@ -36,7 +36,9 @@ def eef_delta_case(robot, cost, B, H, gen, reuse=True):
     """An EEF-delta chunk (base-frame position + axis-angle deltas) and a guide over it.
 
     ``reuse=True`` is the decoder's default inside a sampler: IK is seeded with the
-    previous denoising step's solution; ``reuse=False`` seeds every step from ``q_t``.
+    previous denoising step's solution (the ``state`` a sampler threads from step to step;
+    here the state of one earlier call on the same chunk); ``reuse=False`` seeds every
+    step from ``q_t``.
     """
     from nudge.decoders.eef import EEFDelta
 
@@ -78,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, make in cases.items():
         for B in batches:
             guide, A, q_t = make(robot, cost, B, H, gen)
-            step = lambda: guide(A, q_t, 1, 10)  # noqa: E731
+            state = guide(A, q_t, 1, 10)[1].state  # the warm start a sampler hands the next step (None: cold)
+            step = lambda: guide(A, q_t, 1, 10, state=state)  # noqa: E731
             t_eager = time_call(step, repeats)
             t_comp = None
             if not args.no_compile and name == "joint delta":  # the IK loop stays eager (docs/ik.md)
