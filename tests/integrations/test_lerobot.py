@@ -14,7 +14,7 @@ import pytest
 import torch
 
 import nudge
-from nudge.decoders import JointPose
+from nudge.decoders import EEFDelta, JointPose
 from nudge.integrations.lerobot import action_normalizer, attach, state_normalizer
 from nudge.world import Box
 
@@ -144,6 +144,15 @@ def test_pi0_sample_actions_path_with_a_stand_in_network():
     assert not torch.equal(bare, on)
     c = guide.cost
     assert float(c(on[..., :7])[0].sum()) < float(c(bare[..., :7])[0].sum())
+    # EEF deltas: the IK warm start is threaded through one chunk's run and starts cold at
+    # the next, so two chunks from the same observation and noise are bit-identical
+    eef = nudge.Guide(guide.cost, EEFDelta(robot, action_dim=D, action_scale=0.01), w=0.05)
+    with torch.inference_mode(), attach(policy, eef) as att:
+        first = policy.predict_action_chunk(batch)
+        states = [i.state for i in att.infos]
+        second = policy.predict_action_chunk(batch)
+    assert len(states) == K and all(isinstance(s, torch.Tensor) for s in states) and att.infos[0].active
+    assert torch.equal(first, second) and not torch.equal(first, bare)
 
 
 def action_normalizer_identity(x):
