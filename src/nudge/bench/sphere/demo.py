@@ -27,7 +27,7 @@ from .task import make_episodes
 
 __all__ = ["DESCRIPTION", "DURATION", "add_arguments", "check_arguments", "run"]
 
-DURATION = "about 10 s on one CPU core, 8 s with --no-figures"
+DURATION = "about 6 s on one CPU core, 5 s with --no-figures"
 DESCRIPTION = (f"The shipped sphere-manifold policy on 20 episodes of the benchmark's scene, unguided and with "
                f"NUDGE: prints a table, writes two figures ({DURATION}).")
 
