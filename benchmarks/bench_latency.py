@@ -89,7 +89,7 @@ class _Scheduled:
     def __init__(self, guide, fn) -> None:
         self.guide, self.fn = guide, fn
 
-    def __call__(self, A0_hat, q_t, step: int, num_steps: int):
+    def __call__(self, A0_hat, q_t, step: int, num_steps: int, state=None):
         return (self.fn(A0_hat, q_t, step) if self.guide.weight(step, num_steps) else A0_hat), None
 
 
