@@ -1,0 +1,38 @@
+"""The optional LIBERO stack: one place that imports it and says how to install it.
+
+``MUJOCO_GL`` must be set before MuJoCo is first imported; off-screen rendering here uses
+EGL (``MUJOCO_GL=egl``, software Mesa where no GPU driver is present), so it is the
+default when the variable is unset.
+"""
+
+from __future__ import annotations
+
+import os
+
+INSTALL_HINT = "pip install nudge-robotics[libero]"
+
+
+def require_libero():
+    """Import LIBERO (and robosuite, MuJoCo); a missing extra raises a one-line ImportError."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        import libero.libero  # noqa: F401
+        import mujoco  # noqa: F401
+        import robosuite  # noqa: F401
+    except ImportError as e:  # pragma: no cover - exercised in the core env
+        raise ImportError(f"nudge.bench.libero needs LIBERO, which is not installed ({e.name or e}): "
+                          f"{INSTALL_HINT}") from None
+    from libero.libero import benchmark, get_libero_path
+    from libero.libero.envs import OffScreenRenderEnv
+
+    return benchmark, get_libero_path, OffScreenRenderEnv
+
+
+def require_mujoco():
+    """Import MuJoCo alone (for the model-level helpers); same one-line error."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        import mujoco
+    except ImportError:  # pragma: no cover
+        raise ImportError(f"nudge.bench.libero needs MuJoCo: {INSTALL_HINT}") from None
+    return mujoco
