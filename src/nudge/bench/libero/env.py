@@ -159,12 +159,15 @@ class LiberoTask:
         from .robot import GRIP_SITE
 
         n = obst.condition_count(n)
-        self.set_obstacles([])
+        placed = self.obstacles
+        self.set_obstacles([])  # the clearance is to the scene, not to the previous draw
         target = self.body_pos(self._target_body)
         basket = self.body_pos(self._basket_body)
         start = self.data.site_xpos[self.model.site(GRIP_SITE).id].copy()
-        return obst.draw_obstacles(n, target, basket, start, seed=seed, task=self.index, init=int(init_index),
-                                   clearance=self.clearance)
+        out = obst.draw_obstacles(n, target, basket, start, seed=seed, task=self.index, init=int(init_index),
+                                  clearance=self.clearance)
+        self.set_obstacles(placed)
+        return out
 
     def set_obstacles(self, spheres: Sequence[obst.ObstacleSphere]) -> None:
         """Move the obstacle bodies (no recompile) and recompute positions."""
