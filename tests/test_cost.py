@@ -261,3 +261,30 @@ def test_bad_input_raises(robot, world):
         nudge.CollisionCost(robot, world, d_safe=-0.01)
     with pytest.raises(ValueError, match="SDF protocol"):
         nudge.CollisionCost(robot, object())
+
+
+@pytest.mark.parametrize("d_safe", [float("inf"), float("nan"), 1e39, 1e20, True, "0.02"])
+def test_d_safe_must_be_a_finite_bounded_number(robot, world, d_safe):
+    with pytest.raises(ValueError, match="d_safe"):
+        nudge.CollisionCost(robot, world, d_safe=d_safe)
+
+
+def test_q_start_device_and_dtype_are_checked_before_values(robot, world):
+    cost = nudge.CollisionCost(robot, world, substeps=2)
+    q = torch.zeros(2, 4, 7)
+    with pytest.raises(ValueError, match="device"):
+        cost(q, torch.zeros(2, 7, device="meta"))
+    with pytest.raises(ValueError, match="dtype|float64"):
+        cost(q, torch.zeros(2, 7, dtype=torch.float64))
+    with pytest.raises(ValueError, match="float16"):
+        cost(q.half())
+
+
+@pytest.mark.parametrize("shape", [(0, 16, 7), (3, 0, 7), (0, 0, 7)])
+@pytest.mark.parametrize("substeps", [0, 2])
+def test_empty_trajectories_give_empty_results(robot, world, shape, substeps):
+    cost = nudge.CollisionCost(robot, world, substeps=substeps)
+    q = torch.zeros(shape)
+    value, grad = cost(q, torch.zeros(shape[0], 7))
+    assert value.shape == shape[:1] and grad.shape == shape
+    assert cost.diagnostics(q).clearance.shape == (*shape[:2], robot.n_spheres)

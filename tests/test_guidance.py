@@ -162,3 +162,65 @@ def test_calibrate_kappa_is_the_median_nonzero_linf_norm(setup, tmp_path):
     with pytest.raises(ValueError, match="no calibration chunk"):
         nudge.calibrate_kappa(free, dec, A, q_t)
     assert nudge.Guide(cost, dec, rho=0.05, kappa=cal).kappa == cal.kappa
+
+
+# ------------------------------------------------------------------ bad input (issue 13)
+@pytest.mark.parametrize("kw, match", [
+    (dict(w=float("inf")), "w"), (dict(w=float("nan")), "w"), (dict(w=1e39), "float32"),
+    (dict(w=[1.0, float("inf")]), "w"), (dict(rho=0.5, kappa=float("inf")), "kappa"),
+    (dict(rho=0.5, kappa=float("nan")), "kappa"), (dict(rho=0.5, kappa=0.0), "kappa"),
+    (dict(rho=0.5, kappa=1e39), "kappa"), (dict(rho=1 - 1e-12, kappa=1e-30), "float32"),
+    (dict(rho=float("nan"), kappa=1.0), "rho"),
+], ids=["w-inf", "w-nan", "w-1e39", "w-list-inf", "kappa-inf", "kappa-nan", "kappa-0", "kappa-1e39",
+        "rho-overflow", "rho-nan"])
+def test_weights_must_be_finite_and_representable(setup, kw, match):
+    _, cost, dec, _, _ = setup
+    with pytest.raises(ValueError, match=match):
+        nudge.Guide(cost, dec, **kw)
+
+
+def test_half_precision_chunks_are_named_at_the_boundary(setup):
+    _, cost, dec, A, q_t = setup
+    guide = nudge.Guide(cost, dec, w=1.0)
+    for dtype in (torch.float16, torch.bfloat16):
+        with pytest.raises(ValueError, match=rf"A0_hat.*{str(dtype).split('.')[1]}.*float32 or float64"):
+            guide(A.to(dtype), q_t.to(dtype), step=1, num_steps=1)
+
+
+def test_device_mismatch_is_reported_before_any_value_check(setup):
+    _, cost, dec, A, q_t = setup
+    guide = nudge.Guide(cost, dec, w=1.0)
+    with pytest.raises(ValueError, match="device"):
+        guide(A, q_t.to("meta"), step=1, num_steps=1)
+    with pytest.raises(ValueError, match="device"):
+        guide(A.to("meta"), q_t, step=1, num_steps=1)
+
+
+def _all_decoders(robot):
+    from nudge.decoders import EEFDelta, EEFPose, JointPose
+    return [JointPose(robot), JointDelta(robot), EEFPose(robot), EEFPose(robot, rotation="rot6d"),
+            EEFDelta(robot), EEFDelta(robot, frame="ee")]
+
+
+@pytest.mark.parametrize("B, H", [(0, 16), (2, 0), (0, 0)])
+def test_empty_batch_or_chunk_is_the_identity(setup, B, H):
+    robot, cost, _, _, _ = setup
+    for dec in _all_decoders(robot):
+        A = torch.zeros(B, H, dec.action_dim)
+        q_t = torch.tensor(READY).expand(B, 7)
+        out, info = nudge.Guide(cost, dec, w=1.0)(A, q_t, step=1, num_steps=1)
+        assert out is A and not info.active and "empty" in info.reason
+        q, ctx = dec(A, q_t)
+        assert q.shape == (B, H, 7)
+        assert dec.pullback(ctx, torch.zeros(B, H, 7)).shape == (B, H, dec.action_dim)
+        value, grad = cost(q, q_t)
+        assert value.shape == (B,) and grad.shape == (B, H, 7)
+        ev = nudge.Guide(cost, dec, w=1.0).evaluate(A, q_t)
+        assert ev.cost.shape == (B,)
+
+
+def test_a_chunk_whose_sum_overflows_is_named(setup):
+    robot, cost, _, _, _ = setup
+    A = torch.full((1, 16, 7), 3e38)  # finite entries; JointDelta's cumulative sum would be inf
+    with pytest.raises(ValueError, match="A0_hat holds values so large"):
+        nudge.Guide(cost, JointDelta(robot), w=1.0)(A, torch.tensor([READY]), step=1, num_steps=1)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import torch
 
 from nudge._consts import ConstCache
-from ._checks import check_tensor, is_compiling
+from ._checks import FLOAT_DTYPES, check_all_finite, check_length, check_tensor, is_compiling
 from .robot.model import Robot
 from .world.base import SDF, distance_kernel
 
@@ -83,7 +83,8 @@ class CollisionCost:
     Args:
         robot: kinematics and collision spheres.
         world: any :class:`~nudge.world.SDF` (analytic primitives, a union, a voxel ESDF).
-        d_safe: safety margin, metres, ``>= 0``.
+        d_safe: safety margin, metres, finite, ``>= 0`` and at most ``1e15``
+            (:data:`nudge._checks.MAX_LENGTH`; beyond it the hinge's squares overflow float32).
         substeps: interpolated configurations between consecutive chunk steps
             (0 = only the chunk's own configurations, as in the paper).
 
@@ -93,8 +94,7 @@ class CollisionCost:
     """
 
     def __init__(self, robot: Robot, world: SDF, d_safe: float = 0.02, substeps: int = 0):
-        if not (isinstance(d_safe, (int, float)) and d_safe >= 0):
-            raise ValueError(f"d_safe must be a number >= 0 (metres), got {d_safe!r}")
+        d_safe = check_length(d_safe, "d_safe")  # finite, >= 0, <= 1e15 m (inf gave NaN costs)
         if not (isinstance(substeps, int) and substeps >= 0):
             raise ValueError(f"substeps must be an int >= 0, got {substeps!r}")
         if not isinstance(world, SDF):
@@ -109,13 +109,21 @@ class CollisionCost:
     # ----------------------------------------------------------------- helpers
     def _check(self, q_traj: object, q_start: object | None) -> torch.Tensor:
         n_q = self.robot.n_q
-        q = check_tensor(q_traj, "q_traj", last_dims=(None, n_q),
+        q = check_tensor(q_traj, "q_traj", last_dims=(None, n_q), finite=False, dtypes=FLOAT_DTYPES,
                          expected=f"[..., H, {n_q}] (joints {self.robot.joint_names})")
-        if q_start is not None:
-            check_tensor(q_start, "q_start", last_dims=(n_q,), expected=f"[..., {n_q}]")
-            if q_start.shape[:-1] != q.shape[:-2]:
-                raise ValueError(f"q_start must have shape {tuple(q.shape[:-2]) + (n_q,)} to match "
-                                 f"q_traj {tuple(q.shape)}, got {tuple(q_start.shape)}")
+        if q_start is None:
+            check_all_finite((q, "q_traj"))
+            return q
+        check_tensor(q_start, "q_start", last_dims=(n_q,), expected=f"[..., {n_q}]", finite=False)
+        if q_start.device != q.device:  # before any value is read (that would fail across devices)
+            raise ValueError(f"q_start is on device {q_start.device} but q_traj on {q.device}: "
+                             f"both must be on one device")
+        if q_start.dtype != q.dtype:
+            raise ValueError(f"q_start dtype {q_start.dtype} must match q_traj ({q.dtype})")
+        if q_start.shape[:-1] != q.shape[:-2]:
+            raise ValueError(f"q_start must have shape {tuple(q.shape[:-2]) + (n_q,)} to match "
+                             f"q_traj {tuple(q.shape)}, got {tuple(q_start.shape)}")
+        check_all_finite((q, "q_traj"), (q_start, "q_start"))
         return q
 
     def _interp_matrix(self, n_in: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -163,7 +171,7 @@ class CollisionCost:
         construction (a decoder's output from checked actions). Runs in the caller's
         grad mode. No host synchronisation (unless the world's ``distance`` needs one).
         """
-        if self.world.is_empty or self.robot.n_spheres == 0:
+        if self.world.is_empty or self.robot.n_spheres == 0 or q.shape[:-1].numel() == 0:  # B = 0 or H = 0
             return q.new_zeros(q.shape[:-2]), torch.zeros_like(q)
         qd, W, with_start = self._dense(q, q_start)
         kin = self.robot.kinematics

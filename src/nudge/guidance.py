@@ -17,8 +17,9 @@ Schedules say at which steps the guide acts: ``"all"``, ``("last", n)`` (only
 ``k <= n``; the real-robot setting guides the last 2 of 10), or one weight per step in
 sampling order (first entry for ``k = K``).
 
-A guide with weight 0 at a step, an empty world, or a robot without spheres returns
-its input tensor itself, so guidance off is bit-identical to no guidance.
+A guide with weight 0 at a step, an empty world, a robot without spheres, or an empty
+chunk batch (``B = 0`` or ``H = 0``) returns its input tensor itself, so guidance off is
+bit-identical to no guidance.
 
 No hidden state: a call's result depends on its arguments only. A decoder's warm start
 (the EEF decoders seed IK with the previous step's solution) is explicit: each call
@@ -35,27 +36,38 @@ from typing import Any, Iterable, Sequence
 
 import torch
 
-from ._checks import is_compiling
+from ._checks import check_weight, is_compiling
 from .cost import CollisionCost
 from .decoders.base import Decoder
 
 __all__ = ["Guide", "GuideInfo", "ChunkEvaluation", "KappaCalibration", "calibrate_kappa", "rho_to_w", "w_to_rho"]
 
 
+def _check_kappa(kappa: object) -> float:
+    k = check_weight(kappa, "kappa")
+    if not k > 0:
+        raise ValueError(f"kappa must be > 0 (the calibrated gradient scale), got {kappa!r}")
+    return k
+
+
 def rho_to_w(rho: float, kappa: float) -> float:
-    """``w = rho / (kappa (1 - rho))`` for ``rho`` in ``[0, 1)``, ``kappa > 0``."""
-    if not 0.0 <= rho < 1.0:
+    """``w = rho / (kappa (1 - rho))`` for ``rho`` in ``[0, 1)``, ``kappa`` finite ``> 0``.
+
+    Raises ``ValueError`` when ``kappa`` is not finite and positive (``kappa = inf``
+    would make every weight 0: guidance silently off) or the resulting ``w`` is not
+    representable in float32 (``rho`` within rounding of 1 over a tiny ``kappa``).
+    """
+    if not (isinstance(rho, (int, float)) and 0.0 <= rho < 1.0):
         raise ValueError(f"rho must be in [0, 1), got {rho!r}")
-    if not kappa > 0:
-        raise ValueError(f"kappa must be > 0, got {kappa!r}")
-    return rho / (kappa * (1.0 - rho))
+    k = _check_kappa(kappa)
+    return check_weight(rho / (k * (1.0 - rho)), f"w = rho / (kappa (1 - rho)) for rho={rho!r}, kappa={kappa!r}")
 
 
 def w_to_rho(w: float, kappa: float) -> float:
-    """``rho = w kappa / (1 + w kappa)``."""
-    if not w >= 0:
-        raise ValueError(f"w must be >= 0, got {w!r}")
-    return w * kappa / (1.0 + w * kappa)
+    """``rho = w kappa / (1 + w kappa)`` (``w`` finite ``>= 0``, ``kappa`` finite ``> 0``)."""
+    w = check_weight(w, "w")
+    k = _check_kappa(kappa)
+    return w * k / (1.0 + w * k)
 
 
 @dataclass(frozen=True)
@@ -70,7 +82,7 @@ class GuideInfo:
         step, num_steps: the denoising step ``k`` and ``K``.
         weight: ``w_k`` used (0.0 when the guide was off at this step).
         active: whether ``A0_hat`` was changed.
-        reason: why not, when inactive (``"weight 0"``, ``"empty world"``, ...).
+        reason: why not, when inactive (``"weight 0"``, ``"empty world"``, ``"empty chunk"``, ...).
         cost_before: ``C(A0_hat)`` (None when inactive).
         grad: ``dC/dA [..., H, d]`` at ``A0_hat`` (None when inactive).
         state: the decoder's warm start after this step (an IK solution for the EEF
@@ -105,7 +117,8 @@ class ChunkEvaluation:
     Attributes:
         cost: ``C(A) [...]`` (with the cost's sub-steps, from ``q_t`` on).
         min_clearance: ``[...]`` smallest sphere clearance ``phi - r`` over the chunk's
-            steps and spheres (metres; ``< 0`` is penetration, ``+inf`` in an empty world).
+            steps and spheres (metres; ``< 0`` is penetration, ``+inf`` in an empty world
+            or for an empty chunk, ``H = 0``).
     """
 
     cost: torch.Tensor
@@ -154,15 +167,17 @@ class Guide:
                              f"{cost.robot.joint_names}")
         self.cost = cost
         self.decoder = decoder
-        self.kappa = None if kappa is None else float(getattr(kappa, "kappa", kappa))
+        self.kappa = None if kappa is None else _check_kappa(getattr(kappa, "kappa", kappa))
         if rho is not None and self.kappa is None:
             raise ValueError("rho needs kappa: calibrate it with nudge.calibrate_kappa(...) or pass w")
         self.rho = rho
         raw = w if w is not None else rho
         values = list(raw) if isinstance(raw, (list, tuple)) else [raw]
-        if any(not float(v) >= 0 for v in values):
-            raise ValueError(f"guidance weights must be >= 0, got {raw!r}")
-        ws = [float(v) if rho is None else rho_to_w(float(v), self.kappa) for v in values]
+        which = "w" if rho is None else "rho"
+        # finite, >= 0, float32-representable (a float32 chunk would turn w = 1e39 into inf)
+        vals = [check_weight(v, which if len(values) == 1 and not isinstance(raw, (list, tuple))
+                             else f"{which}[{i}]") for i, v in enumerate(values)]
+        ws = vals if rho is None else [rho_to_w(v, self.kappa) for v in vals]
         self.weights: float | list[float] = ws if isinstance(raw, (list, tuple)) else ws[0]
         if schedule != "all" and not (isinstance(schedule, tuple) and len(schedule) == 2
                                       and schedule[0] == "last" and int(schedule[1]) >= 0):
@@ -209,7 +224,8 @@ class Guide:
             return A0_hat, GuideInfo(step, num_steps, 0.0, False, "weight 0", state=state)
         A, q_t = self.decoder.check(A0_hat, q_t)
         reason = ("empty world" if self.cost.world.is_empty
-                  else "robot has no spheres" if self.cost.robot.n_spheres == 0 else "")
+                  else "robot has no spheres" if self.cost.robot.n_spheres == 0
+                  else "empty chunk" if A.shape[:-1].numel() == 0 else "")  # B = 0 or H = 0
         if reason:
             return A0_hat, GuideInfo(step, num_steps, 0.0, False, reason, state=state)
         if is_compiling() or torch.is_inference_mode_enabled():
@@ -261,7 +277,9 @@ class Guide:
         with torch.inference_mode():
             q, _ = self.decoder.decode_unchecked(A, q_t, state)
             value, _ = self.cost.evaluate_unchecked(q, q_t)
-            clearance = self.cost.diagnostics(q).min_clearance.amin(-1)
+            per_step = self.cost.diagnostics(q).min_clearance  # [..., H]
+            clearance = (per_step.amin(-1) if per_step.shape[-1] else  # H = 0: no step, no contact
+                         torch.full(per_step.shape[:-1], float("inf"), dtype=A.dtype, device=A.device))
         return ChunkEvaluation(value.clone(), clearance.clone())
 
     def __repr__(self) -> str:

@@ -147,3 +147,17 @@ def test_bad_arguments():
     bad[0, 0, 0] = float("nan")
     with pytest.raises(ValueError, match="noise contains"):
         flow_sample(den, noise=bad)
+
+
+@pytest.mark.parametrize("name", ["ddim", "ddpm", "flow"])
+@pytest.mark.parametrize("bad", ["wide", "short", "scalar", "list", "meta"])
+def test_a_denoiser_returning_the_wrong_output_is_named(name, bad):
+    sample = {"ddim": ddim_sample, "ddpm": ddpm_sample, "flow": flow_sample}[name]
+    out = {"wide": lambda x: torch.zeros(x.shape[0], x.shape[1], x.shape[2] + 1),
+           "short": lambda x: torch.zeros(x.shape[1], x.shape[2]),
+           "scalar": lambda x: torch.zeros(()),
+           "list": lambda x: x.tolist(),
+           "meta": lambda x: x.to("meta")}[bad]
+    with pytest.raises(ValueError, match=r"denoiser returned .* expected"):
+        sample(lambda x, t, c: out(x), shape=(B, H, D), num_steps=2)
+

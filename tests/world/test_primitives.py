@@ -342,3 +342,71 @@ def test_unit_quaternion_is_normalised():
     torch.testing.assert_close(b.rotation, torch.eye(3, dtype=F64))
     assert "Box(" in repr(b) and "Transform(" in repr(Transform(b, np.eye(4)))
     assert "Union(" in repr(Union([b]))
+
+
+# ------------------------------------------------------------------ extreme input (issue 13)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+@pytest.mark.parametrize("scale", [1e10, 1e20, 1e29])
+def test_far_points_get_a_large_finite_distance_and_a_unit_gradient(case, dtype, scale):
+    dirs = torch.tensor([[1.0, 0, 0], [0, -1.0, 0], [0, 0, 1.0], [0.6, -0.8, 0], [-0.48, 0.6, 0.64]], dtype=dtype)
+    sdf = case.make()
+    dist, grad = sdf.distance(scale * dirs)
+    assert torch.isfinite(dist).all() and torch.isfinite(grad).all()
+    torch.testing.assert_close(grad.norm(dim=-1), torch.ones(len(dirs), dtype=dtype))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+@pytest.mark.parametrize("scale", [1e20, 1e29])
+def test_far_points_are_far_from_every_bounded_primitive(dtype, scale):
+    p = scale * torch.tensor([[1.0, 0, 0], [0, -1.0, 0], [0.48, 0.6, -0.64]], dtype=dtype)
+    for sdf in (Sphere((0.1, 0, 0), 0.2), Box((0, 0.1, 0), (0.1, 0.2, 0.3), rotation=ROT.as_matrix()),
+                Capsule((0, 0, 0), (0.1, 0.2, 0.3), 0.1), Cylinder((0, 0, 0.1), 0.1, 0.2, axis=(1.0, 1.0, 0.0))):
+        dist, grad = sdf.distance(p)
+        assert (dist > min(scale, 1e18) * 0.5).all(), sdf
+        torch.testing.assert_close(grad.norm(dim=-1), torch.ones(3, dtype=dtype))
+
+
+def test_far_box_alone_and_in_a_union_is_finite_in_float32():
+    p = torch.tensor([[1e20, 0.0, 0.0]])
+    box = Box((0, 0, 0), (0.1,) * 3)
+    for sdf in (box, Union([box]), Union([box, Box((1, 0, 0), (0.1,) * 3)]), Union([box, Sphere((0, 0, 0), 0.1)])):
+        dist, grad = sdf.distance(p)
+        assert torch.isfinite(dist).all() and dist.item() > 1e17, sdf
+        assert torch.equal(grad, torch.tensor([[1.0, 0.0, 0.0]])), sdf
+
+
+def test_ordinary_points_are_unchanged_by_the_far_point_guard(case):
+    p = torch.as_tensor(random_points(200, 3, half=2.0), dtype=torch.float32)
+    sdf = case.make()
+    d, g = sdf.distance(p)
+    d2, g2 = sdf.distance(p.double())
+    torch.testing.assert_close(d.double(), d2, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: Sphere((0, 0, 0), 1e39), "radius"),
+    (lambda: Sphere((1e39, 0, 0), 0.1), "center"),
+    (lambda: Box((1e39, 0, 0), (0.1,) * 3), "center"),
+    (lambda: Box((0, 0, 0), (1e39, 0.1, 0.1)), "half_extents"),
+    (lambda: Capsule((-1e38, 0, 0), (1e38, 0, 0), 0.1), "a"),
+    (lambda: Cylinder((0, 0, 0), 0.1, 1e39), "half_height"),
+    (lambda: HalfSpace((0, 0, 1), 1e39), "offset"),
+    (lambda: HalfSpace((0, 0, 1), 1e20), "offset"),
+    (lambda: Sphere((0, 0, 0), 1e20), "radius"),
+    (lambda: Transform(Sphere((0, 0, 0), 0.1), [[1, 0, 0, 1e39], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
+     "T_world_local"),
+], ids=["sphere-r", "sphere-c", "box-c", "box-h", "capsule-ab", "cyl-hh", "half-1e39", "half-1e20",
+        "sphere-1e20", "transform"])
+def test_parameters_that_overflow_float32_raise_at_construction(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_points_too_large_for_the_arithmetic_raise(case):
+    sdf = case.make()
+    with pytest.raises(ValueError, match="points"):
+        sdf.distance(torch.tensor([[3e38, 3e38, 0.0]]))
+    with pytest.raises(ValueError, match="points"):
+        sdf.distance(torch.tensor([[1e31, 0.0, 0.0]], dtype=F64))

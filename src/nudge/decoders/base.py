@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from nudge._consts import ConstCache
-from .._checks import check_all_finite, check_tensor
+from .._checks import FLOAT_DTYPES, check_all_finite, check_tensor
 from ..robot.model import Robot
 from .normalize import Normalizer
 
@@ -139,15 +139,24 @@ class ActionDecoder:
     # ------------------------------------------------------------------ helpers
 
     def check(self, A: object, q_t: object) -> tuple[torch.Tensor, torch.Tensor]:
-        """Validate ``A [..., H, d]`` and ``q_t [..., n_q]`` with matching batch dims."""
+        """Validate ``A [..., H, d]`` and ``q_t [..., n_q]`` with matching batch dims.
+
+        Both float32 or float64 (float16 / bfloat16 raise: cast the chunk), one device
+        (checked before any value is read), one dtype, finite, and not so large that
+        their sum overflows: one host synchronisation in all.
+        """
         d, n_q = self.action_dim, self.robot.n_q
-        A = check_tensor(A, "A0_hat", last_dims=(None, d), expected=f"[..., H, {d}]", finite=False)
-        q_t = check_tensor(q_t, "q_t", last_dims=(n_q,), expected=f"[..., {n_q}]", finite=False)
+        A = check_tensor(A, "A0_hat", last_dims=(None, d), expected=f"[..., H, {d}]", finite=False,
+                         dtypes=FLOAT_DTYPES)
+        q_t = check_tensor(q_t, "q_t", last_dims=(n_q,), expected=f"[..., {n_q}]", finite=False,
+                           dtypes=FLOAT_DTYPES)
+        if q_t.device != A.device:  # before any value is read (that would fail across devices)
+            raise ValueError(f"q_t is on device {q_t.device} but A0_hat on {A.device}: both must be on one device")
+        if q_t.dtype != A.dtype:
+            raise ValueError(f"q_t dtype {q_t.dtype} must match A0_hat ({A.dtype})")
         if q_t.shape[:-1] != A.shape[:-2]:
             raise ValueError(f"q_t must have shape {tuple(A.shape[:-2]) + (n_q,)} to match the chunk "
                              f"{tuple(A.shape)} (one current joint vector per chunk), got {tuple(q_t.shape)}")
-        if q_t.dtype != A.dtype or q_t.device != A.device:
-            raise ValueError(f"q_t ({q_t.dtype}, {q_t.device}) must match A0_hat ({A.dtype}, {A.device})")
         check_all_finite((A, "A0_hat"), (q_t, "q_t"))  # the one host sync of the boundary
         return A, q_t
 

@@ -18,14 +18,25 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+import io
+import re
 import xml.etree.ElementTree as ET
 
 import numpy as np
 
-__all__ = ["JointInfo", "KinematicTree", "parse_urdf"]
+__all__ = ["JointInfo", "KinematicTree", "parse_urdf", "MAX_URDF_BYTES"]
 
 _MOVING = ("revolute", "continuous", "prismatic")
 _SUPPORTED = _MOVING + ("fixed",)
+
+#: Largest URDF file :func:`parse_urdf` reads by default (32 MiB; real URDFs are a few
+#: hundred kB, meshes live in their own files). Pass ``max_bytes`` to read a bigger one.
+MAX_URDF_BYTES = 32 * 2**20
+
+# Numeric joint attributes checked here: (child tag, attribute, number of values).
+_NUMBERS = (("origin", "xyz", 3), ("origin", "rpy", 3), ("axis", "xyz", 3), ("limit", "lower", 1),
+            ("limit", "upper", 1), ("limit", "velocity", 1), ("limit", "effort", 1),
+            ("mimic", "multiplier", 1), ("mimic", "offset", 1))
 
 
 @dataclass(frozen=True)
@@ -79,10 +90,49 @@ class KinematicTree:
         return len(self.joints)
 
 
-def _check_xml(path: Path) -> None:
-    """yourdfpy is lenient; catch what it would silently accept."""
+def _read_urdf(path: Path, max_bytes: int) -> bytes:
+    """The file's bytes, refused above ``max_bytes`` before anything is read."""
+    size = path.stat().st_size
+    if size > max_bytes:
+        raise ValueError(f"URDF {path} is {size / 1e6:.1f} MB, over the {max_bytes / 1e6:.1f} MB limit "
+                         f"(max_bytes={max_bytes}); pass a larger max_bytes to parse_urdf / "
+                         f"max_urdf_bytes to load_robot if the file is meant to be this big")
+    return path.read_bytes()
+
+
+_COMMENT = re.compile(rb"<!--.*?-->", re.S)
+
+
+def _without_comments(data: bytes) -> bytes:
+    """``data`` without its XML comments (one linear scan; yourdfpy drops them anyway).
+    A file with CDATA sections is left as it is (a comment marker may sit inside one)."""
+    return data if b"<![CDATA[" in data else _COMMENT.sub(b"", data)
+
+
+def _check_numbers(path: Path, joint: ET.Element, name: str) -> None:
+    """Every numeric attribute FK reads must be finite numbers, named by joint and attribute."""
+    for tag, attr, n in _NUMBERS:
+        e = joint.find(tag)
+        text = None if e is None else e.get(attr)
+        if text is None:
+            continue
+        try:
+            vals = [float(v) for v in text.split()]
+        except ValueError:
+            vals = []
+        if len(vals) != n or not all(np.isfinite(vals)):
+            raise ValueError(f"malformed URDF {path}: joint {name!r} <{tag} {attr}={text!r}> must be "
+                             f"{n} finite number{'s' if n > 1 else ''}")
+
+
+def _check_xml(path: Path, data: bytes) -> None:
+    """yourdfpy is lenient; catch what it would silently accept.
+
+    ``data`` is parsed in one piece: linear in its size (feeding a file in chunks
+    re-scans a long comment or text node at every chunk, quadratic in its length).
+    """
     try:
-        root = ET.parse(path).getroot()
+        root = ET.fromstring(data)
     except ET.ParseError as exc:
         raise ValueError(f"malformed URDF {path}: {exc}") from exc
     if root.tag != "robot":
@@ -108,6 +158,7 @@ def _check_xml(path: Path) -> None:
                 )
         if jtype in ("revolute", "prismatic") and j.find("limit") is None:
             raise ValueError(f"malformed URDF {path}: {jtype} joint {name!r} needs a <limit lower= upper=>")
+        _check_numbers(path, j, name)
 
 
 def _motion(axis: np.ndarray, value: float, prismatic: bool) -> np.ndarray:
@@ -120,28 +171,47 @@ def _motion(axis: np.ndarray, value: float, prismatic: bool) -> np.ndarray:
     return T
 
 
-def parse_urdf(path: str | Path, locked_joints: dict[str, float] | None = None) -> KinematicTree:
+def parse_urdf(path: str | Path, locked_joints: dict[str, float] | None = None,
+               max_bytes: int = MAX_URDF_BYTES) -> KinematicTree:
     """Parse ``path`` into a :class:`KinematicTree`.
 
     Args:
         path: URDF file. Meshes are not loaded.
         locked_joints: ``{joint name: value}`` of moving joints to hold fixed
-            (radians or metres); they leave ``q``.
+            (radians or metres, finite); they leave ``q``.
+        max_bytes: refuse a file larger than this (default :data:`MAX_URDF_BYTES`,
+            32 MiB) before reading it. Parsing is linear in the file's size.
 
     Raises:
         ValueError: malformed XML, joints naming missing links, unsupported joint
             types (floating/planar), cycles, several roots, mimic joints naming a
-            missing or locked joint, unknown locked joints.
+            missing or locked joint, unknown locked joints, a non-finite (or
+            non-numeric) joint origin ``xyz``/``rpy``, axis, limit or mimic attribute
+            (naming the joint and attribute), a non-finite locked value, a file over
+            ``max_bytes``.
     """
     import yourdfpy  # maintained URDF parser; imported lazily (it pulls in trimesh)
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"URDF not found: {path}")
-    _check_xml(path)
-    urdf = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False)
+    data = _read_urdf(path, int(max_bytes))
+    _check_xml(path, data)
+    locked = {}
+    for name, value in dict(locked_joints or {}).items():
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            v = float("nan")
+        if not np.isfinite(v):
+            raise ValueError(f"locked joint {name!r} must be held at a finite value (radians or metres), "
+                             f"got {value!r}")
+        locked[name] = v
+    # Comments dropped (ElementTree's default), so yourdfpy's lxml pass never meets a
+    # huge one (lxml refuses comments over 10 MB and falls back to a slow recovery parse).
+    urdf = yourdfpy.URDF.load(io.BytesIO(_without_comments(data)), build_scene_graph=False,
+                              load_meshes=False, mesh_dir=str(path.parent))
     model = urdf.robot
-    locked = dict(locked_joints or {})
 
     link_names_decl = [l.name for l in model.links]
     by_child = {}

@@ -144,6 +144,7 @@ class Kinematics:
                 W[f, i, :, si, i] = c
                 W_grad[si, i, f, :, i] = c
         self.sphere_frame = s_frame  # -1 = base-fixed
+        self.n_spheres = len(s_frame)
         sub = self.ancestors(np.arange(F)).T  # [f, f']: f is an ancestor-or-self of f'
 
         self._np = dict(
@@ -212,7 +213,7 @@ class Kinematics:
         T = self.frame_poses(q)
         batch = q.shape[:-1]
         p = torch.addmm(c.p0, T.reshape(-1, self.n_frames * 16), c.W)
-        return p.reshape(*batch, -1, 3), T
+        return p.reshape(*batch, self.n_spheres, 3), T  # explicit S: batch may be empty
 
     def pullback(self, T: torch.Tensor, p: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         """``J^T g``: sphere-centre gradients ``g [..., S, 3]`` -> joint gradients ``[..., n_q]``.
@@ -244,7 +245,7 @@ class Kinematics:
             r = c.rev[:, None, None]
             v = v * r + G * (1.0 - r)
         djv = (z * v).sum(-1)  # [F, N]
-        return torch.mm(djv.T, c.q_map).reshape(*batch, -1)
+        return torch.mm(djv.T, c.q_map).reshape(*batch, c.q_map.shape[1])  # explicit n_q: batch may be empty
 
     def point_jacobian(self, T: torch.Tensor, p: torch.Tensor, frame: np.ndarray | torch.Tensor) -> torch.Tensor:
         """Jacobians ``dp/dq [..., P, 3, n_q]`` of points ``p [..., P, 3]`` riding on ``frame [P]``.

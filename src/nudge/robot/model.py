@@ -14,8 +14,8 @@ from typing import Iterable, Sequence
 import torch
 import yaml
 
-from .._checks import check_tensor
-from .description import JointInfo, KinematicTree, parse_urdf
+from .._checks import FLOAT_DTYPES, check_tensor
+from .description import MAX_URDF_BYTES, JointInfo, KinematicTree, parse_urdf
 from .ee import EndEffector
 from .kinematics import Kinematics, SphereCentersFunction
 from .spheres import Payload, CollisionSphere, load_spheres, save_spheres
@@ -121,7 +121,7 @@ class Robot:
     # ----------------------------------------------------------------- checks
     def check_q(self, q: object, name: str = "q") -> torch.Tensor:
         """Validate joints ``[..., n_q]`` (floating, finite); returns ``q``."""
-        return check_tensor(q, name, last_dims=(self.n_q,), min_ndim=1,
+        return check_tensor(q, name, last_dims=(self.n_q,), min_ndim=1, dtypes=FLOAT_DTYPES,
                             expected=f"[..., {self.n_q}] (joints {self.joint_names})")
 
     # ----------------------------------------------------------------- kinematics
@@ -211,9 +211,16 @@ class Robot:
         return [s for s in self.spheres if s.link in links]
 
     def with_spheres(self, spheres: str | Path | Iterable[CollisionSphere]) -> "Robot":
-        """A robot with another sphere set: a subset name, a YAML path, or spheres."""
+        """A robot with another sphere set: a subset name, a YAML path, or spheres.
+
+        A string that is neither a subset nor a path (no ``/``, no ``.yml``/``.yaml``
+        suffix, no such file) raises ``ValueError`` listing the subsets.
+        """
         if isinstance(spheres, str) and spheres in self.subsets:
             new = self.sphere_subset(spheres)
+        elif isinstance(spheres, str) and not _looks_like_path(spheres):
+            raise ValueError(f"unknown sphere subset {spheres!r} for {self.name!r}: subsets are "
+                             f"{sorted(self.subsets)}; or give the path of a sphere YAML file")
         elif isinstance(spheres, (str, Path)):
             new = load_spheres(spheres)
         else:
@@ -236,6 +243,11 @@ class Robot:
         save_spheres(path, self.spheres, header=header)
 
 
+def _looks_like_path(s: str) -> bool:
+    p = Path(s)
+    return p.exists() or p.suffix.lower() in (".yml", ".yaml") or "/" in s or "\\" in s
+
+
 # --------------------------------------------------------------------- loading
 def builtin_robots() -> list[str]:
     """Names of the robots shipped in ``nudge/robot/assets``."""
@@ -253,6 +265,7 @@ def load_robot(
     ee_link: str | None = None,
     locked_joints: dict[str, float] | None = None,
     payload: Payload | None = None,
+    max_urdf_bytes: int = MAX_URDF_BYTES,
 ) -> Robot:
     """Load a built-in robot by name (``"panda"``, ``"ur5e"``) or any URDF file.
 
@@ -265,10 +278,15 @@ def load_robot(
         locked_joints: ``{joint: value}`` held fixed and removed from ``q``
             (default for built-ins: their ``robot.yml``, e.g. the Panda's fingers open).
         payload: an object held by the robot, added as extra spheres.
+        max_urdf_bytes: refuse a URDF file larger than this (default 32 MiB,
+            :data:`nudge.robot.description.MAX_URDF_BYTES`).
 
     Raises:
-        ValueError: unknown built-in name (lists the available ones), malformed URDF,
-            spheres on a missing link, unknown ``ee_link`` or subset.
+        ValueError: unknown built-in name (lists the available ones), malformed URDF
+            (non-finite numbers included, naming the joint and attribute), a URDF over
+            ``max_urdf_bytes``, a non-finite locked joint value, a sphere file that is
+            unreadable or holds non-finite numbers, spheres on a missing link, unknown
+            ``ee_link`` or subset (lists the subsets).
     """
     subsets: dict[str, list[str]] = {}
     name = str(name_or_urdf)
@@ -278,7 +296,8 @@ def load_robot(
         folder = _builtin_dir(name)
         meta = yaml.safe_load((folder / "robot.yml").read_text())
         tree = parse_urdf(folder / meta["urdf"],
-                          meta.get("locked_joints") or {} if locked_joints is None else locked_joints)
+                          meta.get("locked_joints") or {} if locked_joints is None else locked_joints,
+                          max_bytes=max_urdf_bytes)
         if meta.get("subsets") and (folder / meta["subsets"]).is_file():
             subsets = yaml.safe_load((folder / meta["subsets"]).read_text()).get("subsets", {})
         wants_default = spheres is None or (isinstance(spheres, str) and spheres in subsets)
@@ -286,7 +305,7 @@ def load_robot(
         ee_link = ee_link or meta.get("ee_link")
         source = name
     else:
-        tree = parse_urdf(name, locked_joints)
+        tree = parse_urdf(name, locked_joints, max_bytes=max_urdf_bytes)
         default = []
         source = name
     robot = Robot(tree, default, ee_link, subsets, source)

@@ -16,11 +16,14 @@ dropped on load; a zero radius is kept only for payload slots.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 import yaml
+
+from .._checks import MAX_LENGTH
 
 __all__ = ["CollisionSphere", "Payload", "load_spheres", "save_spheres", "parse_spheres", "spheres_to_dict"]
 
@@ -42,8 +45,14 @@ class CollisionSphere:
     def __post_init__(self) -> None:
         if len(self.center) != 3:
             raise ValueError(f"sphere on {self.link!r}: center must have 3 entries, got {self.center!r}")
+        if not all(_finite(v) for v in self.center):
+            raise ValueError(f"sphere on {self.link!r}: center must be 3 finite numbers with |x| <= "
+                             f"{MAX_LENGTH:g} (metres), got {self.center!r}")
         if not self.radius > 0:
             raise ValueError(f"sphere on {self.link!r}: radius must be > 0, got {self.radius!r}")
+        if not _finite(self.radius):
+            raise ValueError(f"sphere on {self.link!r}: radius must be finite and <= {MAX_LENGTH:g} (metres), "
+                             f"got {self.radius!r}")
 
 
 @dataclass(frozen=True)
@@ -66,10 +75,10 @@ class Payload:
     name: str = "payload"
 
     def __post_init__(self) -> None:
-        if len(self.offset) != 3:
-            raise ValueError(f"payload offset must have 3 entries, got {self.offset!r}")
-        if self.spheres is None and not self.radius > 0:
-            raise ValueError(f"payload radius must be > 0, got {self.radius!r}")
+        if len(self.offset) != 3 or not all(_finite(v) for v in self.offset):
+            raise ValueError(f"payload offset must be 3 finite numbers (metres), got {self.offset!r}")
+        if self.spheres is None and not (self.radius > 0 and _finite(self.radius)):
+            raise ValueError(f"payload radius must be finite and > 0, got {self.radius!r}")
 
     def to_spheres(self) -> list[CollisionSphere]:
         """The payload as spheres on ``self.link``."""
@@ -79,6 +88,15 @@ class Payload:
             center = tuple(float(o + x) for o, x in zip(self.offset, c))
             out.append(CollisionSphere(self.link, center, float(r)))  # type: ignore[arg-type]
         return out
+
+
+def _finite(v: object) -> bool:
+    """A real number, finite and within +-MAX_LENGTH metres (so it stays finite in float32)."""
+    try:
+        x = float(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return False
+    return math.isfinite(x) and abs(x) <= MAX_LENGTH
 
 
 def parse_spheres(data: Mapping) -> list[CollisionSphere]:
@@ -103,19 +121,33 @@ def parse_spheres(data: Mapping) -> list[CollisionSphere]:
                 raise ValueError(
                     f"collision_spheres[{link!r}][{k}] must be {{center: [x, y, z], radius: r}}, got {item!r}"
                 ) from exc
-            if radius < 0:  # cuRobo's placeholder for an unused slot
+            if radius < 0 and math.isfinite(radius):  # cuRobo's placeholder for an unused slot
                 continue
-            out.append(CollisionSphere(str(link), center, radius))  # type: ignore[arg-type]
+            try:
+                out.append(CollisionSphere(str(link), center, radius))  # type: ignore[arg-type]
+            except ValueError as exc:
+                raise ValueError(f"collision_spheres[{link!r}][{k}]: {exc}") from None
     return out
 
 
 def load_spheres(path: str | Path) -> list[CollisionSphere]:
-    """Load spheres from a cuRobo-style YAML file (see module doc)."""
+    """Load spheres from a cuRobo-style YAML file (see module doc).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: unreadable bytes or YAML (NUL bytes, bad UTF-8, syntax), a layout
+            that is not a sphere file, or an entry whose centre or radius is not a
+            finite number (``.inf``, ``.nan``): the message names the file, the link and
+            the entry index.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"sphere file not found: {path}")
-    with open(path) as f:
-        data = yaml.safe_load(f)
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = yaml.safe_load(f)
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not a readable YAML sphere file: {exc}") from None
     try:
         return parse_spheres(data or {})
     except ValueError as exc:

@@ -15,7 +15,7 @@ import torch
 
 from .._checks import check_tensor
 
-__all__ = ["Denoiser", "Trace", "initial_noise", "apply_guide"]
+__all__ = ["Denoiser", "Trace", "initial_noise", "apply_guide", "check_model_output"]
 
 
 class Denoiser(Protocol):
@@ -50,6 +50,21 @@ class Trace:
     cost: list[torch.Tensor | None] = field(default_factory=list)
     min_clearance: list[torch.Tensor | None] = field(default_factory=list)
     x: list[torch.Tensor] = field(default_factory=list)
+
+
+def check_model_output(out: object, x: torch.Tensor, what: str = "model output") -> torch.Tensor:
+    """The denoiser's ``out``, if it is a tensor of ``x``'s shape on ``x``'s device, else a
+    ``ValueError`` naming both shapes (shapes only: no value is read, no host sync)."""
+    if not isinstance(out, torch.Tensor):
+        raise ValueError(f"denoiser returned {type(out).__name__}, expected a tensor ({what}) of shape "
+                         f"{tuple(x.shape)} like its input x")
+    if out.shape != x.shape:
+        raise ValueError(f"denoiser returned shape {tuple(out.shape)}, expected {tuple(x.shape)} "
+                         f"(its input x [B, H, d]; the {what})")
+    if out.device != x.device:
+        raise ValueError(f"denoiser returned a tensor on {out.device}, expected the device of its input x "
+                         f"({x.device})")
+    return out
 
 
 def initial_noise(shape: tuple[int, ...] | None, noise: torch.Tensor | None, generator: torch.Generator | None,

@@ -20,7 +20,7 @@ from typing import Any
 
 import torch
 
-from .common import Trace, apply_guide, initial_noise
+from .common import Trace, apply_guide, check_model_output, initial_noise
 from .reencode import flow_clean_estimate, flow_reencode, step_index
 
 __all__ = ["flow_sample"]
@@ -54,6 +54,7 @@ def flow_sample(denoiser, cond: Any = None, q_t: torch.Tensor | None = None, gui
         t_next = 1.0 + (i + 1) * dt if i + 1 < num_steps else 0.0
         t_model = 1.0 - t if flip else t
         v = denoiser(x, torch.full((x.shape[0],), t_model, dtype=x.dtype, device=x.device), cond)
+        v = check_model_output(v, x, "velocity")
         if flip:
             v = -v
         A0_hat = flow_clean_estimate(x, v, t)

@@ -134,9 +134,10 @@ def guided_estimate(sched: DiffusionSchedule, denoiser, x: torch.Tensor, t: int,
     model's noise estimate ``eps`` kept as it is (SPEC section 3); ``state`` is the
     decoder's warm start in and out (:func:`nudge.samplers.common.apply_guide`).
     """
-    from .common import apply_guide
+    from .common import apply_guide, check_model_output
 
     out = denoiser(x, torch.full((x.shape[0],), t, dtype=torch.long, device=x.device), cond)
+    out = check_model_output(out, x, f"{sched.prediction_type} prediction")
     A0_hat, eps = sched.split(x, out, t)
     A0_hat = sched.clip(A0_hat)
     A0, state = apply_guide(guide, A0_hat, q_t, k, K, trace, state)

@@ -31,6 +31,10 @@ _F64 = torch.float64
 # Per-dtype "zero" scale: squares stay normal numbers, and it vanishes next to any
 # realistic coordinate.
 _EPS = {torch.float32: 1e-18, torch.float64: 1e-150}
+# Per-dtype clamp of the vectors whose length is taken: squares of three such
+# coordinates stay finite (float32 overflows beyond 1.8e19), and no point within it of
+# a shape is changed (see nudge.world.primitives, "far points").
+_BIG = {torch.float32: 1e18, torch.float64: 1e150}
 
 
 class ParamCache(ConstCache[tuple[torch.Tensor, ...]]):
@@ -152,7 +156,8 @@ def box_core(Q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     -> ``(dist [..., 1, N], grad w.r.t. |p| [..., m, N])``.
 
     Outside (``max_i Q_i > eps``): ``dist = |max(Q, 0)|``, gradient w.r.t. ``|p|``
-    ``max(Q, 0) / |max(Q, 0)|``. Inside or on the surface: ``dist = max_i Q_i``, gradient
+    ``max(Q, 0) / |max(Q, 0)|``, with ``max(Q, 0)`` clamped at ``1e18`` (float32; 1e150 in
+    float64) so the squares of far points stay finite (the same op as the ``max``). Inside or on the surface: ``dist = max_i Q_i``, gradient
     ``e_k`` for ``k = argmax Q``; where several ``Q_i`` tie for the max, their normalised
     sum ``sum e_k / sqrt(#ties)`` (``Q_i >= max`` is the tie indicator). The branch is
     a ``lerp`` with a 0 / 1 weight (exact: ``lerp`` returns ``end`` at weight 1), which
@@ -160,7 +165,7 @@ def box_core(Q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """
     qmax = Q.amax(-2, keepdim=True)
     out = indicator(torch.gt, qmax, _EPS[Q.dtype])
-    V = torch.lerp(indicator(torch.ge, Q, qmax), Q.clamp_min(0), out)
+    V = torch.lerp(indicator(torch.ge, Q, qmax), Q.clamp(0, _BIG[Q.dtype]), out)  # clamp: far points
     nv = length(V)
     return torch.lerp(qmax, nv, out), V / nv
 

@@ -8,6 +8,15 @@ gradient of ``dist`` (no autograd), unit length, pointing away from the obstacle
 ``dist`` is not differentiable (centres, axes, medial planes) each class documents the
 deterministic unit vector it returns.
 
+Far points: a float32 square overflows beyond about 1.8e19, so the vectors whose length
+is taken are clamped per coordinate to ``+-1e18`` (``+-1e150`` in float64) first: the
+identity for any point within ``1e18`` m of a shape (bit for bit), and for farther points
+a large finite distance (at least ``1e18`` m minus the shape's size) with a finite unit
+gradient along the clamped offset (the exact direction when the offset lies along an
+axis). Parameters (positions, sizes, offsets) must be finite with magnitude at most
+``1e15`` m and query points at most ``1e30`` m per coordinate, so nothing in between
+overflows; both raise ``ValueError`` otherwise.
+
 Round shapes normalise ``v + eps * e`` instead of ``v`` (``eps`` = 1e-18 in float32,
 1e-150 in float64, ``e`` the documented fallback direction): exactly ``e`` where
 ``v = 0``, and equal to ``v / |v|`` to rounding wherever ``|v| > eps / machine-eps``
@@ -29,15 +38,15 @@ primitive). Each class also describes its surface for figures (``patches()``, se
 
 from __future__ import annotations
 
-import math
 from typing import ClassVar, Sequence
 
 import torch
 
-from nudge._checks import check_finite, check_tensor, is_compiling
+from nudge._checks import FLOAT_DTYPES, MAX_LENGTH, check_finite, check_tensor, is_compiling
 from nudge.rotations import quaternion_to_matrix
 from nudge.world.base import distance_kernel
 from nudge.world.batched import (
+    _BIG,
     _EPS,
     IDENTITY,
     ParamCache,
@@ -54,8 +63,14 @@ _F64 = torch.float64
 _CPU = torch.device("cpu")
 
 
-def param_f64(value: object, name: str, shape: tuple[int, ...]) -> torch.Tensor:
-    """Constructor parameter -> finite float64 CPU tensor of ``shape`` (else ValueError)."""
+#: Largest |coordinate| of a query point, metres (module doc).
+MAX_POINT = 1e30
+
+
+def param_f64(value: object, name: str, shape: tuple[int, ...], bound: float = MAX_LENGTH) -> torch.Tensor:
+    """Constructor parameter -> finite float64 CPU tensor of ``shape`` with every
+    ``|entry| <= bound`` (default 1e15 m: beyond it float32 arithmetic on the shape
+    overflows, see the module doc), else ValueError naming ``name``."""
     try:
         t = torch.as_tensor(value, dtype=_F64).detach().to(_CPU).clone()
     except (TypeError, ValueError, RuntimeError) as exc:
@@ -64,6 +79,9 @@ def param_f64(value: object, name: str, shape: tuple[int, ...]) -> torch.Tensor:
         raise ValueError(f"{name} must have shape {list(shape)}, got {list(t.shape)}")
     if not bool(torch.isfinite(t).all()):
         raise ValueError(f"{name} must be finite, got {t.tolist()}")
+    if t.numel() and float(t.abs().max()) > bound:
+        raise ValueError(f"{name} must have |entries| <= {bound:g} (metres; larger ones overflow float32 "
+                         f"arithmetic), got {t.tolist()}")
     return t
 
 
@@ -120,16 +138,19 @@ def rotation_from(rotation: object, name: str = "rotation") -> torch.Tensor:
 
 
 def check_points(points: object) -> torch.Tensor:
-    """Validate ``points [..., 3]``: float32/float64, finite (ValueError naming "points").
+    """Validate ``points [..., 3]``: float32/float64, finite, ``|coordinates| <= 1e30`` m
+    (ValueError naming "points"; larger ones overflow the fields' float32 arithmetic).
 
-    A finite sum proves every entry finite; only a non-finite sum (NaN/Inf, or overflow
-    of huge values) runs the element-wise check, which raises with the count.
+    One reduction, ``max |x|`` (NaN propagates through it), and one host sync; only an
+    out-of-range maximum runs the element-wise check, which raises with the count.
     """
-    x = check_tensor(points, "points", last_dims=(3,), finite=False)
-    if x.dtype not in _EPS:
-        raise ValueError(f"points must be float32 or float64, got {x.dtype}")
-    if not is_compiling() and not math.isfinite(x.sum().item()):
-        check_finite(x, "points")
+    x = check_tensor(points, "points", last_dims=(3,), finite=False, dtypes=FLOAT_DTYPES)
+    if not is_compiling() and x.numel():
+        m = x.abs().amax().item()
+        if not m <= MAX_POINT:
+            check_finite(x, "points")
+            raise ValueError(f"points hold a coordinate of magnitude {m:.3e}: distance fields take "
+                             f"|coordinates| <= {MAX_POINT:g} m (larger ones overflow float32 arithmetic)")
     return x
 
 
@@ -244,7 +265,8 @@ class Sphere(Primitive):
         P: torch.Tensor, pose: RigidPose, params: ParamCache
     ) -> tuple[torch.Tensor, torch.Tensor]:
         eps_z, r = params.get(P.dtype, P.device)
-        D = pose.to_local(P) + eps_z
+        big = _BIG[P.dtype]
+        D = pose.to_local(P).clamp(-big, big) + eps_z  # clamp: far points (module doc)
         n = length(D)
         return n - r, D / n.clamp_min(_EPS[P.dtype])
 
@@ -308,7 +330,7 @@ class Capsule(Primitive):
     With ``u = b - a``, ``s = clamp((p - a).u / |u|^2, 0, 1)`` and the closest segment
     point ``x = a + s u``: ``phi = |p - x| - r``, ``grad = (p - x) / |p - x|`` (the
     ``ds/dp`` term drops out: ``p - x`` is orthogonal to ``u`` wherever ``s`` is interior,
-    and ``s`` is constant where clamped). ``a == b`` is a sphere.
+    and ``s`` is constant where clamped). ``a == b`` (within 1e-12 m) is a sphere.
     Undefined gradient: on the segment ``grad = e_perp``, the fixed unit vector
     orthogonal to ``u`` from the world axis least aligned with ``u`` (``+x`` for a
     z-aligned capsule; ``+z`` if ``a == b``).
@@ -328,6 +350,8 @@ class Capsule(Primitive):
         self.radius = float(_positive(radius, "radius"))
         u = self.b - self.a
         L2 = float(u @ u)
+        if L2 < 1e-24:  # |b - a| < 1e-12 m: a sphere (1 / L2 would overflow float32)
+            L2 = 0.0
         w = u / L2 if L2 > 0 else torch.zeros(3, dtype=_F64)
         e = _perpendicular(u / L2**0.5) if L2 > 0 else torch.tensor([0.0, 0.0, 1.0], dtype=_F64)
         # One addmm gives rows 0-2 = p - a and row 3 = (p - a).w.
@@ -342,7 +366,8 @@ class Capsule(Primitive):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         M, c, u, eps_e, r = params.get(P.dtype, P.device)
         X = affine(c, M, P, params.k)
-        D = torch.addcmul(X[..., :3, :], u, X[..., 3:, :].clamp(0, 1), value=-1) + eps_e
+        big = _BIG[P.dtype]
+        D = torch.addcmul(X[..., :3, :], u, X[..., 3:, :].clamp(0, 1), value=-1).clamp(-big, big) + eps_e
         n = length(D)
         return n - r, D / n.clamp_min(_EPS[P.dtype])
 
@@ -393,7 +418,8 @@ class Cylinder(Primitive):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         rh, eps_x = params.get(P.dtype, P.device)
         PL = pose.to_local(P)
-        XY, z = PL[..., :2, :] + eps_x, PL[..., 2:, :]
+        big = _BIG[P.dtype]
+        XY, z = PL[..., :2, :].clamp(-big, big) + eps_x, PL[..., 2:, :]  # clamp: far points
         rho = length(XY)
         dist, G2 = box_core(torch.cat([rho, z.abs()], -2) - rh)
         g_xy = XY * (G2[..., :1, :] / rho.clamp_min(_EPS[P.dtype]))
