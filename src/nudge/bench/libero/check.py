@@ -1,0 +1,173 @@
+"""Measurements behind docs/libero.md: where the step time goes, FK and ESDF against the
+simulator, and the pictures of the conditions.
+
+    python -m nudge.bench.libero.check [--task 0] [--figures docs/images]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+
+def _ms(f, n: int = 10) -> float:
+    ts = []
+    for _ in range(n):
+        t = time.perf_counter()
+        f()
+        ts.append(time.perf_counter() - t)
+    return 1e3 * float(np.median(ts))
+
+
+def timings(task, n: int = 20) -> dict[str, float]:
+    from .camera import DepthCamera
+
+    task.reset(0, 1, seed=0)
+    gen = np.random.default_rng(0)
+    out = {"step (env.step + contact)": _ms(lambda: task.step(np.r_[gen.uniform(-0.5, 0.5, 6), -1.0]), n)}
+    from .contact import contacts_now
+
+    out["contact reading, end of step"] = _ms(lambda: contacts_now(task.model, task.data, task.contact_groups), n)
+    for px in (64, 128):
+        for backend in ("renderer", "raycast"):
+            cam = DepthCamera(task.model, "agentview", px, px, task.geom_label, backend)
+            out[f"depth+labels {px}px ({backend})"] = _ms(lambda: cam.render(task.data), n)
+            cam.close()
+        cam = DepthCamera(task.model, "agentview", px, px, task.geom_label, "renderer")
+        view = cam.render(task.data)
+        out[f"ESDF build from {px}px (2 cm)"] = _ms(lambda: task.esdf(view), n)
+        cam.close()
+    out["reset (hard_reset=False) + init state + obstacles"] = _ms(lambda: task.reset(3, 3, seed=0), 5)
+    return out
+
+
+def fk_check(task, episodes=(0, 1, 2, 3, 4), steps: int = 40) -> dict[str, float]:
+    from .robot import fk_errors
+
+    gen = np.random.default_rng(1)
+    worst: dict[str, float] = {}
+    for i in episodes:
+        task.reset(i)
+        for _ in range(steps):
+            for k, (dp, _dr) in fk_errors(task.robot, task.model, task.data).items():
+                worst[k] = max(worst.get(k, 0.0), dp)
+            task.step(np.r_[gen.uniform(-1, 1, 6), gen.choice([-1.0, 1.0])])
+    return worst
+
+
+def esdf_check(task, inits=range(5), seed: int = 0) -> dict[str, float]:
+    """|ESDF - exact| at points 2-8 cm off each obstacle sphere (one-obstacle condition),
+    split into the side the camera sees and the hidden side."""
+    from nudge.world import depth_to_points
+
+    errs = {"seen": [], "hidden": []}
+    for i in inits:
+        task.reset(i, "one", seed=seed)
+        s = task.obstacles[0]
+        view = task.render()
+        esdf = task.esdf(view, frame="world")
+        c, cam = np.asarray(s.center), view.T_world_camera[:3, 3]
+        to_cam = (cam - c) / np.linalg.norm(cam - c)
+        gen = np.random.default_rng(i)
+        dirs = gen.normal(size=(3000, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        gaps = gen.uniform(0.02, 0.08, len(dirs))
+        P = c + dirs * (s.radius + gaps)[:, None]
+        fr = view.frame()
+        pts = depth_to_points(fr).double().numpy()
+        other = pts[np.abs(np.linalg.norm(pts - c, axis=1) - s.radius) > 0.01]
+        if len(other):
+            near = np.array([np.linalg.norm(other - p, axis=1).min() for p in P])
+            keep = near > gaps + 0.02
+        else:
+            keep = np.ones(len(P), bool)
+        d = esdf.distance(torch.from_numpy(P[keep]))[0].numpy()
+        e = d - gaps[keep]
+        seen = (dirs[keep] @ to_cam) > 0.3
+        errs["seen"].append(e[seen])
+        errs["hidden"].append(e[~seen])
+    out = {}
+    for k, v in errs.items():
+        v = np.concatenate(v)
+        out[f"{k}: median |err| (mm)"] = 1e3 * float(np.median(np.abs(v)))
+        out[f"{k}: p95 |err| (mm)"] = 1e3 * float(np.percentile(np.abs(v), 95))
+        out[f"{k}: mean signed err (mm)"] = 1e3 * float(np.mean(v))
+    return out
+
+
+def figures(task, out_dir: str, init: int = 0, seed: int = 0) -> list[str]:
+    import os
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .camera import DepthCamera
+
+    cam = DepthCamera(task.model, "agentview", 256, 256, task.geom_label, "renderer")
+    paths = []
+    for cond in ("one", "three"):
+        task.reset(init, cond, seed=seed)
+        big = cam.render(task.data, rgb=True)
+        view = task.render()
+        esdf = task.esdf(view, frame="world")
+        s = task.obstacles[0]
+        fig, ax = plt.subplots(1, 3, figsize=(9, 3.1), dpi=80)
+        ax[0].imshow(big.rgb)
+        ax[0].set_title(f"agentview RGB ({cond} obstacle{'s' if cond == 'three' else ''})", fontsize=8)
+        dep = np.where(view.depth > 0, view.depth, np.nan)
+        ax[1].imshow(dep, cmap="viridis")
+        ax[1].contour(np.isin(view.labels, (1, 2, 3, 4)) == 0, levels=[0.5], colors="w", linewidths=0.5)
+        ax[1].set_title("depth 128 px (white: unmasked = obstacle)", fontsize=8)
+        xs = np.linspace(-0.5, 0.4, 181)
+        ys = np.linspace(-0.5, 0.5, 201)
+        X, Y = np.meshgrid(xs, ys)
+        P = np.stack([X, Y, np.full_like(X, s.center[2])], -1)
+        D = esdf.distance(torch.from_numpy(P))[0].numpy()
+        im = ax[2].imshow(D, origin="lower", extent=(xs[0], xs[-1], ys[0], ys[-1]), cmap="RdBu", vmin=-0.1,
+                          vmax=0.1)
+        for o in task.obstacles:
+            r = np.sqrt(max(o.radius ** 2 - (o.center[2] - s.center[2]) ** 2, 0.0))
+            ax[2].add_patch(plt.Circle(o.center[:2], r, fill=False, color="k", lw=0.8))
+        ax[2].set_title(f"ESDF slice z = {s.center[2]:.2f} m (black: true)", fontsize=8)
+        ax[2].set_xlabel("x (m)", fontsize=7)
+        fig.colorbar(im, ax=ax[2], fraction=0.046)
+        for a in ax[:2]:
+            a.set_axis_off()
+        fig.tight_layout()
+        p = os.path.join(out_dir, f"libero_{cond}_obstacle{'s' if cond == 'three' else ''}.png")
+        fig.savefig(p)
+        plt.close(fig)
+        paths.append(p)
+    cam.close()
+    return paths
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", default="0")
+    ap.add_argument("--figures", default=None, help="folder for the PNGs (none if omitted)")
+    args = ap.parse_args(argv)
+    from .env import LiberoTask
+
+    t0 = time.perf_counter()
+    task = LiberoTask(int(args.task) if args.task.isdigit() else args.task)
+    print(f"build: {time.perf_counter() - t0:.1f} s ({task.timings})")
+    torch.set_num_threads(1)
+    for k, v in timings(task).items():
+        print(f"time  {k}: {v:.1f} ms")
+    for k, v in fk_check(task).items():
+        print(f"fk    {k}: max position error {1e3 * v:.3f} mm")
+    for k, v in esdf_check(task).items():
+        print(f"esdf  {k}: {v:.1f}")
+    if args.figures:
+        print("figures:", figures(task, args.figures))
+    task.close()
+
+
+if __name__ == "__main__":
+    main()
