@@ -78,7 +78,7 @@ class EndEffector:
         n_q = q_map.shape[1]
         simple = bool(anc.all()) and bool(rev.all())
         identity = q_map.shape == (n_q, n_q) and torch.equal(q_map, torch.eye(n_q, dtype=torch.float64))
-        T_frame_ee = kin.T_frame_link[li]
+        T_frame_ee = kin.T_frame_link[li] if robot.T_link_ee is None else kin.T_frame_link[li] @ robot.T_link_ee
         lo, hi = robot.lower_limits, robot.upper_limits
 
         self.consts = ConstCache(functools.partial(_build, T_frame_ee, simple, identity, anc, rev, q_map, lo, hi))

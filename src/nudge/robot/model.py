@@ -7,15 +7,19 @@ locked and mimic joints are not in ``q``).
 
 from __future__ import annotations
 
+import functools
+
 from importlib import resources
 from pathlib import Path
 from typing import Iterable, Sequence
 
+import numpy as np
 import torch
 import yaml
 
 from .._checks import FLOAT_DTYPES, check_tensor
 from .description import MAX_URDF_BYTES, JointInfo, KinematicTree, parse_urdf
+from .._consts import ConstCache
 from .ee import EndEffector
 from .kinematics import Kinematics, SphereCentersFunction
 from .spheres import Payload, CollisionSphere, load_spheres, save_spheres
@@ -37,6 +41,8 @@ class Robot:
         link_names: every link, parents first.
         base_link: the frame all poses are expressed in.
         ee_link: the end-effector (TCP) link used by :meth:`ee_pose`.
+        T_link_ee: ``[4, 4]`` a tool frame on ``ee_link`` that is the end effector
+            (:meth:`with_tool`), or None (the link frame itself).
         spheres: the collision spheres, in order.
         subsets: named sphere subsets ``{name: [link, ...]}``.
     """
@@ -48,6 +54,7 @@ class Robot:
         ee_link: str | None = None,
         subsets: dict[str, list[str]] | None = None,
         source: str | None = None,
+        T_link_ee: np.ndarray | None = None,
     ):
         self.tree = tree
         self.spheres: tuple[CollisionSphere, ...] = tuple(spheres)
@@ -57,8 +64,10 @@ class Robot:
         if ee not in tree.link_names:
             raise ValueError(f"ee_link {ee!r} is not a link of {tree.name!r}; links: {tree.link_names}")
         self.ee_link = ee
+        self.T_link_ee = _check_tool(T_link_ee)
         self.kinematics = Kinematics(tree, list(self.spheres))
         self._ee_index = tree.link_names.index(ee)
+        self._T_link_ee = None if self.T_link_ee is None else ConstCache(functools.partial(_cast, self.T_link_ee))
         self._ee = EndEffector(self) if int(tree.link_frame[self._ee_index]) >= 0 else None
 
     # ----------------------------------------------------------------- description
@@ -150,7 +159,8 @@ class Robot:
 
     def ee_pose_unchecked(self, q: torch.Tensor) -> torch.Tensor:
         """The kernel of :meth:`ee_pose` (``q [..., n_q]`` trusted: nothing checked)."""
-        return self._link_pose(q, self._ee_index)
+        T = self._link_pose(q, self._ee_index)
+        return T if self._T_link_ee is None else T @ self._T_link_ee(q.dtype, q.device)
 
     @property
     def end_effector(self) -> EndEffector:
@@ -225,7 +235,7 @@ class Robot:
             new = load_spheres(spheres)
         else:
             new = list(spheres)
-        return Robot(self.tree, new, self.ee_link, self.subsets, self.source)
+        return Robot(self.tree, new, self.ee_link, self.subsets, self.source, self.T_link_ee)
 
     def with_payload(self, payload: Payload) -> "Robot":
         """A robot that also carries ``payload`` (extra spheres on ``payload.link``).
@@ -236,7 +246,19 @@ class Robot:
         if payload.link not in self.link_names:
             raise ValueError(f"payload link {payload.link!r} is not a link of {self.name!r}")
         return Robot(self.tree, [*self.spheres, *payload.to_spheres()], self.ee_link,
-                     self.subsets, self.source)
+                     self.subsets, self.source, self.T_link_ee)
+
+    def with_tool(self, link: str, T_link_tool) -> "Robot":
+        """A robot whose end effector is a tool frame rigidly attached to ``link``.
+
+        ``T_link_tool [4, 4]`` (metres; rotation orthonormal) is the tool frame in the
+        link's frame, e.g. a simulator's grip site. :meth:`ee_pose`,
+        :meth:`ee_jacobian`, IK and the EEF decoders then act on the tool frame; the
+        spheres are unchanged.
+        """
+        if link not in self.link_names:
+            raise ValueError(f"unknown link {link!r}; links: {self.link_names}")
+        return Robot(self.tree, self.spheres, link, self.subsets, self.source, T_link_tool)
 
     def save_spheres(self, path: str | Path, header: str | None = None) -> None:
         """Write this robot's spheres as a cuRobo-compatible YAML file."""
@@ -246,6 +268,24 @@ class Robot:
 def _looks_like_path(s: str) -> bool:
     p = Path(s)
     return p.exists() or p.suffix.lower() in (".yml", ".yaml") or "/" in s or "\\" in s
+
+
+def _check_tool(T) -> np.ndarray | None:
+    """``T_link_ee`` as a float64 ``[4, 4]`` rigid transform, or None."""
+    if T is None:
+        return None
+    T = np.array(T.detach().cpu() if isinstance(T, torch.Tensor) else T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise ValueError(f"T_link_tool must be a finite [4, 4] transform, got shape {T.shape}")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or abs(np.linalg.det(R) - 1) > 1e-6 or \
+            np.abs(T[3] - [0, 0, 0, 1]).max() > 0:
+        raise ValueError("T_link_tool must be a rigid transform: orthonormal rotation (det 1) and last row 0 0 0 1")
+    return T
+
+
+def _cast(T: np.ndarray, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return torch.as_tensor(T, dtype=dtype, device=device)
 
 
 # --------------------------------------------------------------------- loading

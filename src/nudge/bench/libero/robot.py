@@ -47,10 +47,13 @@ def _payload():
 
 
 def libero_robot(payload: bool = True, spheres: str = SPHERE_SUBSET):
-    """``nudge.load_robot("panda")`` with the ``arm_hand`` spheres and the payload (module doc)."""
+    """``nudge.load_robot("panda")`` with the ``arm_hand`` spheres and the payload (module doc),
+    whose end effector is robosuite's grip site (``panda_hand`` with :data:`T_HAND_GRIP`,
+    :meth:`nudge.Robot.with_tool`): the point LIBERO's OSC deltas move, so the EEF
+    decoders and IK act on it."""
     from nudge import load_robot
 
-    robot = load_robot("panda").with_spheres(spheres)
+    robot = load_robot("panda").with_spheres(spheres).with_tool("panda_hand", T_HAND_GRIP)
     return robot.with_payload(_payload()) if payload else robot
 
 
@@ -94,7 +97,7 @@ def grip_pose(robot, q, T_world_base=None) -> torch.Tensor:
     """``q [..., 7]`` -> ``[..., 4, 4]`` pose of robosuite's grip site from our FK (in the
     world frame when ``T_world_base`` is given, else in the base frame)."""
     q = torch.as_tensor(q, dtype=torch.float64)
-    T = robot.link_pose(q, "panda_hand") @ torch.as_tensor(T_HAND_GRIP, dtype=q.dtype)
+    T = robot.link_pose(q, "panda_hand") @ torch.as_tensor(T_HAND_GRIP, dtype=q.dtype)  # = libero_robot().ee_pose
     if T_world_base is not None:
         T = torch.as_tensor(T_world_base, dtype=q.dtype) @ T
     return T
