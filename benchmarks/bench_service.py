@@ -9,22 +9,35 @@ in the same run: ``VoxelESDF.from_depth`` of the same frame in this process, the
 the server does, so the ratio is the cost of running it as a service. Also measured:
 what the control loop pays per step, ``LiveWorld.refresh()`` while updates arrive.
 
+Under load (tables 2 and 3):
+
+- *refresh tail*: a publisher process sends maps of 100^3, 200^3 and 320^3 voxels at
+  10 Hz; the control loop calls ``EsdfClient.snapshot()`` (timeout 20 ms) at about
+  500 Hz: p50 / p99 / max of that call, and the share of calls that got a fresh map.
+- *bursts* into a ``nudge serve-esdf`` process: 400 640x480 frames queued by one
+  sender, 10 and 40 distinct camera ids, one 256 MB frame with a consistent header;
+  each followed by one valid frame: the server's peak memory growth (``VmHWM``) and
+  the time from that frame's capture until its map is ready in the client.
+
 Run::
 
     python benchmarks/bench_service.py            # 90 frames, writes benchmarks/results/
-    python benchmarks/bench_service.py --quick    # CI smoke run, 15 frames, prints only
+    python benchmarks/bench_service.py --quick    # CI smoke run (< 20 s), prints only
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import socket
 import statistics
 import subprocess
 import sys
 import time
 
+import torch
+
 from nudge.bench.scenes import GRIDS, bench_args, camera_frame, machine_info, markdown_table, time_call, write_results
-from nudge.world import DepthFrame, DepthSender, EsdfClient, LiveWorld, VoxelESDF
+from nudge.world import DepthFrame, DepthSender, EsdfClient, LiveWorld, PinholeIntrinsics, VoxelESDF
 
 GRID = "1.6 x 1.6 x 1.2 m"
 FPS = 30.0
@@ -41,9 +54,137 @@ def percentile(xs: list[float], p: float) -> float:
     return xs[min(len(xs) - 1, int(round(p / 100 * (len(xs) - 1))))]
 
 
+def publish_maps(addr: str, n: int, hz: float, seconds: float) -> None:  # runs in a spawned process
+    import zmq
+
+    from nudge.world.wire import snapshot_buffer
+
+    torch.set_num_threads(1)
+    pub = zmq.Context.instance().socket(zmq.PUB)
+    pub.setsockopt(zmq.LINGER, 0)
+    pub.setsockopt(zmq.SNDHWM, 2)  # like EsdfServer: a slow link drops old maps instead of queueing them
+    pub.bind(addr)
+    values = torch.full((n, n, n), 0.05)
+    values[n // 2, n // 2, n // 2] = -0.01  # not empty
+    t_next, t_end, seq = time.monotonic(), time.monotonic() + seconds, 0
+    while time.monotonic() < t_end:
+        seq += 1
+        pub.send(snapshot_buffer(VoxelESDF._trusted(values, (0, 0, 0), 0.02, 0.1, time.time()), seq), copy=False)
+        t_next += 1.0 / hz
+        time.sleep(max(0.0, t_next - time.monotonic()))
+
+
+def refresh_tail(n: int, seconds: float) -> dict:
+    """p50/p99/max of ``snapshot()`` while ``n^3`` maps arrive at 10 Hz from another process."""
+    addr = f"tcp://127.0.0.1:{free_port()}"
+    proc = multiprocessing.get_context("spawn").Process(target=publish_maps, args=(addr, n, 10.0, seconds + 20))
+    proc.start()
+    client = EsdfClient(addr, timeout_s=0.02, max_age_s=0.5)
+    try:
+        t_end = time.monotonic() + 20.0
+        while not client.snapshot().ok and time.monotonic() < t_end:  # first map (process start-up)
+            time.sleep(0.01)
+        times, ok, seqs, lat = [], 0, set(), []
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            t0 = time.perf_counter()
+            s = client.snapshot()
+            times.append(time.perf_counter() - t0)
+            ok += s.ok
+            if s.ok and s.seq not in seqs:
+                seqs.add(s.seq)
+                lat.append(s.latency_s)
+            time.sleep(0.002)
+    finally:
+        client.close()
+        proc.terminate()
+        proc.join(10)
+    ms = [1e3 * t for t in times]
+    return dict(grid=f"{n}^3 ({4 * n**3 / 1e6:.0f} MB)", calls=len(ms), p50_ms=statistics.median(ms),
+                p99_ms=percentile(ms, 99), max_ms=max(ms), fresh_share=ok / len(ms), maps=len(seqs),
+                latency_ms=1e3 * statistics.median(lat) if lat else float("nan"))
+
+
+def vm_peak_mb(pid: int) -> float:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("VmHWM")) / 1024
+    except OSError:  # no /proc
+        return float("nan")
+
+
+def burst(name: str, messages, frame, frames_addr: str, client, pid: int, push) -> dict:
+    """Send ``messages`` (a burst) and then one valid frame; its map's latency, server memory."""
+    import zmq
+
+    from nudge.world.wire import frame_message
+
+    base = vm_peak_mb(pid)
+    t0 = time.perf_counter()
+    for m in messages:
+        push.send(m() if callable(m) else m, zmq.NOBLOCK)
+    stamp = time.time()
+    push.send(frame_message(DepthFrame(frame.depth, frame.intrinsics, frame.T_world_camera, stamp=stamp)),
+              zmq.NOBLOCK)
+    t_sent = time.perf_counter() - t0
+    t_end, s = time.monotonic() + 30.0, None
+    while time.monotonic() < t_end:
+        s = client.snapshot()
+        if s.seq >= 0 and s.world is not None and getattr(s.world, "stamp", None) == stamp:
+            break
+        time.sleep(0.002)
+    got = s is not None and getattr(s.world, "stamp", None) == stamp
+    return dict(burst=name, messages=len(messages), send_s=t_sent, peak_growth_mb=vm_peak_mb(pid) - base,
+                newest_latency_ms=1e3 * s.latency_s if got else float("nan"))
+
+
+def bursts(quick: bool, frames_addr: str, snaps_addr: str, server) -> list[dict]:
+    """The bursts into the running server (``--max-cameras`` 16); ``cam0`` is a live camera."""
+    import zmq
+
+    from nudge.world.wire import frame_message
+
+    frame = camera_frame()
+    K, T, depth = frame.intrinsics, frame.T_world_camera, frame.depth
+    client = EsdfClient(snaps_addr, timeout_s=0.0, max_age_s=5.0)
+    push = zmq.Context.instance().socket(zmq.PUSH)
+    push.setsockopt(zmq.LINGER, 0)
+    push.setsockopt(zmq.SNDHWM, 2000)  # a sender that queues everything
+    push.connect(frames_addr)
+    rows = []
+
+    def msg(cam="cam0"):
+        return lambda: frame_message(DepthFrame(depth, K, T, stamp=time.time(), camera_id=cam))
+
+    try:
+        t_end = time.monotonic() + 30.0
+        while not client.snapshot().ok and time.monotonic() < t_end:
+            push.send(msg()(), zmq.NOBLOCK)
+            time.sleep(0.05)
+        n_frames = 100 if quick else 400
+        rows.append(burst(f"{n_frames} frames, one camera", [msg()] * n_frames, frame, frames_addr, client,
+                          server.pid, push))
+        for n in (10,) if quick else (10, 40):
+            time.sleep(0.6)  # the previous burst's cameras age out of max_age
+            rows.append(burst(f"{n} camera ids", [msg()] + [msg(f"burst{n}-{i}") for i in range(n)], frame,
+                              frames_addr, client, server.pid, push))
+        if not quick:
+            side = 8192  # 8192 x 8192 float32: 256 MiB, a consistent header
+            big = PinholeIntrinsics(fx=side / 2, fy=side / 2, cx=side / 2 - 0.5, cy=side / 2 - 0.5, width=side,
+                                    height=side)
+            huge = frame_message(DepthFrame(torch.ones(side, side), big, T, stamp=time.time()))
+            time.sleep(0.6)
+            rows.append(burst("one 256 MiB frame", [huge], frame, frames_addr, client, server.pid, push))
+            del huge
+    finally:
+        push.close(0)
+        client.close()
+    return rows
+
+
 def main(argv: list[str] | None = None) -> None:
     args = bench_args(__doc__, argv, repeats=90)
-    n_frames = 15 if args.quick else args.repeats
+    n_frames = 10 if args.quick else args.repeats
     origin, extent = GRIDS[GRID]
     frame = camera_frame()
     K, T, depth = frame.intrinsics, frame.T_world_camera, frame.depth
@@ -77,6 +218,9 @@ def main(argv: list[str] | None = None) -> None:
             if s.ok and s.seq > first:
                 latencies.setdefault(s.seq, s.latency_s)
             time.sleep(0.001)  # a 1 kHz control loop
+        camera.close()
+        client.close()
+        burst_rows = bursts(args.quick, frames_addr, snaps_addr, server)
     finally:
         camera.close()
         client.close()
@@ -98,10 +242,27 @@ def main(argv: list[str] | None = None) -> None:
             ("refresh() p99 (us)", "refresh_p99_us")]
     table = markdown_table([row], cols)
     print(table)
+
+    sizes = (200,) if args.quick else (100, 200, 320)
+    tails = [refresh_tail(n, 1.0 if args.quick else 5.0) for n in sizes]
+    tail_table = markdown_table(tails, [
+        ("map", "grid"), ("snapshot() calls", "calls"), ("p50 (ms)", "p50_ms"), ("p99 (ms)", "p99_ms"),
+        ("max (ms)", "max_ms"), ("fresh share", "fresh_share"), ("maps received", "maps"),
+        ("publish to ready, median (ms)", "latency_ms")])
+    print("snapshot(timeout_s=0.02) while maps arrive at 10 Hz:")
+    print(tail_table)
+    burst_table = markdown_table(burst_rows, [
+        ("burst, then one valid frame", "burst"), ("messages", "messages"), ("send (s)", "send_s"),
+        ("server peak memory growth (MB)", "peak_growth_mb"), ("newest frame: capture to ready (ms)",
+                                                               "newest_latency_ms")])
+    print(burst_table)
     if not args.quick:
         record = dict(command="python benchmarks/bench_service.py", machine=machine_info(), threads=1,
-                      depth=f"{K.width}x{K.height}", fps=FPS, voxel_size=0.02, rows=[row])
-        write_results(args.out, "bench_service", record, table)
+                      depth=f"{K.width}x{K.height}", fps=FPS, voxel_size=0.02, rows=[row], refresh_tail=tails,
+                      bursts=burst_rows)
+        write_results(args.out, "bench_service", record,
+                      table + "\n\nsnapshot(timeout_s=0.02) while maps arrive at 10 Hz:\n\n" + tail_table
+                      + "\n\nBursts into `nudge serve-esdf`:\n\n" + burst_table)
 
 
 if __name__ == "__main__":

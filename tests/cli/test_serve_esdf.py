@@ -79,3 +79,24 @@ def test_main_prints_the_error_under_the_command_usage(capsys):
     assert exit_.value.code == 2
     err = capsys.readouterr().err
     assert "usage: nudge serve-esdf" in err and "--robot kuka: unknown robot" in err and "Traceback" not in err
+
+
+def test_nan_origin_on_the_command_line_is_one_error_line():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "nudge.cli", "serve-esdf", "--origin", "nan", "0", "0"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and out.stdout == ""
+    last = out.stderr.strip().splitlines()[-1]
+    assert "--origin nan 0.0 0.0: give 3 finite numbers" in last and "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--max-cameras", "0"], "--max-cameras 0: give at least 1"),
+    (["--max-queued", "0"], "--max-queued 0: give at least 1"),
+    (["--max-message-mb", "nan"], "--max-message-mb nan: give a size in MiB"),
+])
+def test_load_caps_are_checked(argv, says):
+    with pytest.raises(ValueError, match=says.replace("(", r"\(")):
+        serve_esdf.run(parser().parse_args(argv))

@@ -610,3 +610,247 @@ def test_live_world_pins_a_snapshot_across_threads():
 def test_client_rejects_bad_budgets():
     with pytest.raises(ValueError):
         EsdfClient("tcp://127.0.0.1:1", timeout_s=-1)
+
+
+# ---------------------------------------------------------------- issue 13: clocks, ageing, load
+def _send_until(pub, msg, pred, timeout=3.0):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        pub.send(msg)
+        time.sleep(0.02)
+        if pred():
+            return
+    raise AssertionError("the client never received the message")
+
+
+def test_future_stamped_snapshot_never_becomes_fresh_when_its_stamp_comes_due():
+    pub, addr = _fake_pub()
+    client = EsdfClient(addr, timeout_s=0.01, max_age_s=0.5, max_future_s=0.1)
+    t0 = time.time()
+    _send_until(pub, snapshot_message(_small_esdf(stamp=t0 + 1.0), 7),
+                lambda: client.errors > 0 or client.snapshot().seq == 7)
+    pub.close(0)  # a dead server: nothing new arrives
+    s = client.snapshot()
+    assert not s.ok and "future" in s.reason and s.seq == 7
+    time.sleep(max(0.0, t0 + 1.2 - time.time()))  # the stamp is now 0.2 s in the past
+    s = client.snapshot()
+    assert not s.ok and s.world.is_empty, "a map rejected for its future stamp was later reported fresh"
+    client.close()
+
+
+def test_age_counts_from_receipt_whatever_the_stamp_says():
+    pub, addr = _fake_pub()
+    client = EsdfClient(addr, timeout_s=0.01, max_age_s=0.3, max_future_s=0.5)
+    t0 = time.time()
+    _send_until(pub, snapshot_message(_small_esdf(stamp=t0 + 0.45), 1), lambda: client.snapshot().seq == 1)
+    pub.close(0)
+    t_recv = time.monotonic()
+    time.sleep(0.4)  # received >= 0.4 s ago; by its stamp it would be about -0.05 s old
+    s = client.snapshot()
+    assert not s.ok and "stale" in s.reason and s.age_s >= time.monotonic() - t_recv - 0.05
+    client.close()
+
+
+def test_defaults_of_server_client_and_command_agree_on_max_age():
+    import inspect
+
+    from nudge.cli import serve_esdf
+
+    p = __import__("argparse").ArgumentParser()
+    serve_esdf.add_arguments(p)
+    server_default = inspect.signature(EsdfServer).parameters["max_age"].default
+    client_default = inspect.signature(EsdfClient).parameters["max_age_s"].default
+    assert server_default == client_default == p.parse_args([]).max_age
+
+
+def test_map_is_as_old_as_its_oldest_camera_frame():
+    srv = EsdfServer(LOOPBACK, LOOPBACK, max_age=1.0, **GRID)  # a server whose max_age is above the client's
+    client = EsdfClient(srv.snapshots_address, timeout_s=0.01, max_age_s=0.5)
+    try:
+        now = time.time()
+        dead = DepthFrame(depth_frame().depth, INTR, torch.from_numpy(T0), stamp=now - 0.7, camera_id="dead")
+        msgs = [frame_message(dead)]
+        t_end = time.monotonic() + 3.0
+        while client.snapshot().seq < 1 and time.monotonic() < t_end:
+            live = DepthFrame(dead.depth, INTR, dead.T_world_camera, stamp=time.time(), camera_id="live")
+            srv.fuse_backlog(msgs + [frame_message(live)])  # both cameras fused (0.7 s apart < max_age 1.0)
+            time.sleep(0.02)
+        assert sorted(srv._latest) == ["dead", "live"]
+        s = client.snapshot()
+        assert s.seq >= 1 and not s.ok and "stale" in s.reason and "oldest" in s.reason and s.world.is_empty
+        assert s.age_s >= 0.7 - 0.05
+    finally:
+        client.close()
+        srv.stop()
+    esdf, _ = parse_snapshot(snapshot_message(VoxelESDF.from_depth([dead, live], GRID["origin"],
+                                                                   extent=GRID["extent"]), 1))
+    assert esdf.oldest_stamp == pytest.approx(dead.stamp) and esdf.stamp == pytest.approx(live.stamp)
+    with pytest.raises(ProtocolError, match="version"):  # a snapshot of the old wire format is named
+        h = {k: v for k, v in decode(snapshot_message(_small_esdf(), 1))[0].items()
+             if k not in ("kind", "dtype", "shape", "version")}
+        parse_snapshot(encode("esdf", h, np.zeros((4, 4, 4), np.float32)))
+    with pytest.raises(ProtocolError, match="oldest_stamp"):
+        h = {k: v for k, v in decode(snapshot_message(_small_esdf(), 1))[0].items()
+             if k not in ("kind", "dtype", "shape")}
+        parse_snapshot(encode("esdf", dict(h, oldest_stamp=h["stamp"] + 1), np.zeros((4, 4, 4), np.float32)))
+
+
+def _big_frame_message(side=1100) -> bytes:
+    K = nudge.world.PinholeIntrinsics(fx=side / 2, fy=side / 2, cx=side / 2 - 0.5, cy=side / 2 - 0.5,
+                                      width=side, height=side)
+    return frame_message(DepthFrame(torch.ones(side, side), K, torch.eye(4, dtype=torch.float64),
+                                    stamp=time.time()))
+
+
+def test_oversize_frame_is_dropped_before_it_is_buffered_and_counted():
+    srv = EsdfServer(LOOPBACK, LOOPBACK, max_age=5.0, max_message_bytes=2**20, **GRID).start()
+    client = EsdfClient(srv.snapshots_address, timeout_s=0.01, max_age_s=5.0)
+    push = zmq.Context.instance().socket(zmq.PUSH)
+    push.setsockopt(zmq.LINGER, 0)
+    try:
+        push.connect(srv.frames_address)
+        big = _big_frame_message()  # 4.8 MB with a consistent header
+        assert len(big) > 2**20
+        push.send(big)
+        t_end = time.monotonic() + 5.0
+        while srv.disconnects < 1 and time.monotonic() < t_end:
+            time.sleep(0.02)
+        assert srv.disconnects >= 1 and srv.seq == 0  # dropped by ZMQ, counted, never built
+        wait_for(client, lambda s: s.ok or push.send(frame_message(depth_frame())) or False, timeout=5.0)
+    finally:
+        push.close(0)
+        client.close()
+        srv.stop()
+    # Transports ZMQ does not cap (inproc, or a message handed over directly) are checked too.
+    srv = EsdfServer(LOOPBACK, LOOPBACK, max_message_bytes=2**20, **GRID)
+    try:
+        assert srv.handle(big) is None and srv.dropped["oversize"] == 1 and "max_message_bytes" in srv.last_error
+    finally:
+        srv.stop()
+
+
+def test_oversize_snapshot_is_dropped_by_the_client_and_reported():
+    pub, addr = _fake_pub()
+    client = EsdfClient(addr, timeout_s=0.01, max_age_s=5.0, max_message_bytes=64 * 1024)
+    big = snapshot_message(VoxelESDF(torch.full((40, 40, 40), 0.05), (0, 0, 0), 0.02, stamp=time.time()), 1)
+    t_end = time.monotonic() + 5.0
+    while client.disconnects < 1 and time.monotonic() < t_end:
+        pub.send(big)
+        time.sleep(0.05)
+    s = client.snapshot()
+    assert not s.ok and "max_message_bytes" in s.reason and client.disconnects >= 1
+    wait_for(client, lambda s: s.ok or pub.send(snapshot_message(_small_esdf(), 2)) or False, timeout=5.0)
+    pub.close(0)
+    client.close()
+
+
+def test_many_camera_ids_build_once_per_batch_and_are_capped():
+    now = time.time() - 0.05
+    frames = [DepthFrame(depth_frame().depth, INTR, torch.from_numpy(T0), stamp=now, camera_id=f"c{i}")
+              for i in range(10)]
+    srv = EsdfServer(LOOPBACK, LOOPBACK, max_age=5.0, **GRID)
+    try:
+        srv.fuse_backlog([frame_message(f) for f in frames])
+        assert srv.seq == 1 and len(srv._latest) == 10  # one build for the batch, not one per camera
+    finally:
+        srv.stop()
+    srv = EsdfServer(LOOPBACK, LOOPBACK, max_age=5.0, max_cameras=4, **GRID)
+    try:
+        srv.fuse_backlog([frame_message(f) for f in frames])
+        assert srv.seq == 1 and sorted(srv._latest) == ["c0", "c1", "c2", "c3"]
+        assert srv.dropped["cameras"] == 6 and srv.errors == 6 and "max_cameras=4" in srv.last_error
+        late = DepthFrame(frames[0].depth, INTR, frames[0].T_world_camera, stamp=time.time(), camera_id="c0")
+        assert srv.handle(frame_message(late)) is not None  # a known camera keeps its slot
+    finally:
+        srv.stop()
+
+
+def _rss_peak_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmHWM")) / 1024
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/proc/self/status"), reason="needs /proc")
+def test_burst_of_frames_keeps_server_memory_bounded_and_newest_frame_first():
+    import subprocess
+    import sys
+
+    from nudge.bench.scenes import camera_frame
+
+    frame = camera_frame()  # 640x480
+    ports = [free_port(), free_port()]
+    frames_addr, snaps_addr = (f"tcp://127.0.0.1:{p}" for p in ports)
+    proc = subprocess.Popen([sys.executable, "-m", "nudge.cli", "serve-esdf", "--frames", frames_addr,
+                             "--snapshots", snaps_addr], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    client = EsdfClient(snaps_addr, timeout_s=0.01, max_age_s=5.0)
+    push = zmq.Context.instance().socket(zmq.PUSH)
+    push.setsockopt(zmq.LINGER, 0)
+    push.setsockopt(zmq.SNDHWM, 1000)  # a sender that queues everything
+    push.connect(frames_addr)
+
+    def frame_at(stamp):
+        return frame_message(DepthFrame(frame.depth, frame.intrinsics, frame.T_world_camera, stamp=stamp))
+
+    try:
+        wait_for(client, lambda s: s.ok or push.send(frame_at(time.time())) or False, timeout=30.0)
+        base = _rss_peak_mb(proc.pid)
+        for _ in range(200):
+            push.send(frame_at(time.time()), zmq.NOBLOCK)
+        newest = time.time()
+        push.send(frame_at(newest), zmq.NOBLOCK)
+        s = wait_for(client, lambda s: s.ok and s.world.stamp == newest, timeout=20.0)
+        growth = _rss_peak_mb(proc.pid) - base
+        assert growth < 200, f"server peak memory grew {growth:.0f} MB during a 200-frame burst (unbounded backlog)"
+        assert s.latency_s < 10.0
+    finally:
+        push.close(0)
+        client.close()
+        proc.terminate()
+        proc.wait(10)
+
+
+def _publish_big_maps(addr: str, n: int, hz: float, seconds: float) -> None:  # runs in a spawned process
+    import torch
+
+    torch.set_num_threads(1)
+    pub = zmq.Context.instance().socket(zmq.PUB)
+    pub.setsockopt(zmq.LINGER, 0)
+    pub.setsockopt(zmq.SNDHWM, 2)  # like EsdfServer: a slow link drops old maps instead of queueing them
+    pub.bind(addr)
+    values = torch.full((n, n, n), 0.05)
+    t_end, seq = time.monotonic() + seconds, 0
+    while time.monotonic() < t_end:
+        seq += 1
+        pub.send(snapshot_message(VoxelESDF._trusted(values, (0, 0, 0), 0.02, 0.1, time.time()), seq), copy=False)
+        time.sleep(1.0 / hz)
+
+
+def test_snapshot_stays_within_its_timeout_while_large_maps_arrive():
+    addr = f"tcp://127.0.0.1:{free_port()}"
+    proc = multiprocessing.get_context("spawn").Process(target=_publish_big_maps, args=(addr, 320, 4.0, 6.0),
+                                                        daemon=True)
+    proc.start()
+    client = EsdfClient(addr, timeout_s=0.02, max_age_s=2.0)
+
+    def loop(c, seconds):
+        times, ok = [], 0
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            t0 = time.perf_counter()
+            ok += c.snapshot().ok
+            times.append(time.perf_counter() - t0)
+            time.sleep(0.002)
+        return max(times), ok
+
+    idle = EsdfClient(f"tcp://127.0.0.1:{free_port()}", timeout_s=0.02)  # baseline: this machine's jitter
+    try:
+        base, _ = loop(idle, 1.0)
+        idle.close()
+        wait_for(client, lambda s: s.ok, timeout=15.0)
+        worst, ok = loop(client, 2.0)
+        # 131 MB maps arrive ~4 times a second; the receiver thread never holds the GIL for long.
+        assert ok > 0 and worst < max(0.07, base + 0.05), \
+            f"snapshot() took up to {1e3 * worst:.0f} ms (idle baseline {1e3 * base:.0f} ms)"
+    finally:
+        client.close()
+        proc.join(10)

@@ -318,3 +318,59 @@ def test_cuda_build_and_query_match_cpu(views):
     d, g = gpu.distance(P)
     d2, g2 = cpu.distance(P.cpu())
     assert torch.allclose(d.cpu(), d2, atol=1e-5) and torch.allclose(g.cpu(), g2, atol=1e-3)
+
+
+@pytest.mark.parametrize("origin", [(float("nan"), 0, 0), (0, float("inf"), 0), (0, 0, -float("inf")), (0, 0)])
+def test_non_finite_origin_raises_instead_of_an_empty_map(origin):
+    pts = torch.tensor([[0.1, 0.1, 0.1]])
+    with pytest.raises(ValueError, match="origin must be 3 finite numbers"):
+        VoxelESDF.from_points(pts, origin, shape=(10, 10, 10))
+    from test_voxel_raycast import INTR, look_at
+
+    depth = torch.full((INTR.height, INTR.width), 1.0)
+    frame = nudge.world.DepthFrame(depth, INTR, torch.from_numpy(look_at((1.5, 0, 0.8), (0.5, 0, 0.2))))
+    with pytest.raises(ValueError, match="origin must be 3 finite numbers"):
+        VoxelESDF.from_depth(frame, origin, extent=(1.0, 1.0, 1.0))
+
+
+@pytest.mark.parametrize("kw", [dict(extent=(1.0, float("nan"), 1.0)), dict(extent=(1.0, 1.0)),
+                                dict(shape=(10, 10, 10), voxel_size=float("nan")),
+                                dict(shape=(10, 10, 10), band=float("inf"))])
+def test_non_finite_grid_parameters_raise(kw):
+    with pytest.raises(ValueError):
+        VoxelESDF.from_points(torch.tensor([[0.1, 0.1, 0.1]]), (0, 0, 0), **kw)
+
+
+def test_load_of_random_bytes_or_a_wrong_file_is_a_value_error_naming_it(tmp_path):
+    import pickle
+
+    import numpy as np
+
+    rng = np.random.default_rng(13)
+    cases = {"random.pt": rng.bytes(4096), "empty.pt": b"", "text.pt": b"not a map\n"}
+    good = VoxelESDF(torch.full((4, 4, 4), 0.05), (0, 0, 0), 0.02, stamp=1.0)
+    good.save(tmp_path / "good.pt")
+    cases["truncated.pt"] = (tmp_path / "good.pt").read_bytes()[:300]
+
+    class Evil:
+        def __reduce__(self):
+            return (exec, ("open(%r, 'w').write('ran')" % str(tmp_path / "pwned"),))
+
+    cases["evil.pt"] = pickle.dumps(Evil())
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+    torch.save({"format": "nudge.VoxelESDF/1", "values": [1, 2]}, tmp_path / "fields.pt")
+    torch.save({"format": "nudge.VoxelESDF/1", "values": torch.zeros(4, 4, 4), "origin": [float("nan")] * 3,
+                "voxel_size": 0.02, "band": 0.1, "stamp": None, "oob": "free"}, tmp_path / "nan.pt")
+    torch.save({"format": "nudge.VoxelESDF/1", "values": torch.zeros(4, 4, 4, dtype=torch.int32),
+                "origin": [0, 0, 0], "voxel_size": 0.02, "band": 0.1, "stamp": None, "oob": "free"},
+               tmp_path / "ints.pt")
+    for name in [*cases, "fields.pt", "nan.pt", "ints.pt"]:
+        with pytest.raises(ValueError) as err:
+            VoxelESDF.load(tmp_path / name)
+        assert name in str(err.value) and "expected" in str(err.value) or "bad VoxelESDF field" in str(err.value)
+    assert not (tmp_path / "pwned").exists()  # nothing in a file is executed
+    with pytest.raises(FileNotFoundError):
+        VoxelESDF.load(tmp_path / "missing.pt")
+    e = VoxelESDF.load(tmp_path / "good.pt")
+    assert torch.equal(e.values, good.values) and e.stamp == 1.0 and e.oldest_stamp == 1.0

@@ -31,8 +31,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--voxel-size", type=float, default=0.02, help="voxel edge (m)")
     parser.add_argument("--band", type=float, default=0.10,
                         help="truncation band (m): distances beyond it read as the band")
-    parser.add_argument("--max-age", type=float, default=1.0,
-                        help="drop frames older than this behind the newest frame (s)")
+    parser.add_argument("--max-age", type=float, default=0.5,
+                        help="drop frames older than this behind the newest frame (s); the client's max_age_s "
+                             "default is the same")
+    parser.add_argument("--max-cameras", type=int, default=16,
+                        help="fuse at most this many camera ids; frames of more are dropped and counted")
+    parser.add_argument("--max-message-mb", type=float, default=32.0,
+                        help="drop frame messages larger than this (MiB) before they are buffered")
+    parser.add_argument("--max-queued", type=int, default=8,
+                        help="frame messages queued per sender connection; older ones wait at the sender")
     parser.add_argument("--max-future", type=float, default=0.1,
                         help="reject frames stamped further ahead of this host's clock (s)")
     parser.add_argument("--min-depth", type=float, default=0.1, help="nearest valid depth (m); nearer pixels are dropped")
@@ -98,6 +105,12 @@ def check_arguments(args: argparse.Namespace) -> None:
     _check_number("--min-depth", args.min_depth, 0.0, strict=False, unit=" (m)")
     _check_number("--max-depth", args.max_depth, args.min_depth, unit=" (m, above --min-depth)")
     _check_number("--depth-scale", args.depth_scale, 0.0, unit=" (m per depth unit)")
+    if args.max_cameras < 1:
+        raise ValueError(f"--max-cameras {args.max_cameras}: give at least 1")
+    if args.max_queued < 1:
+        raise ValueError(f"--max-queued {args.max_queued}: give at least 1")
+    if not (math.isfinite(args.max_message_mb) and 0.001 <= args.max_message_mb <= 4096):
+        raise ValueError(f"--max-message-mb {args.max_message_mb!r}: give a size in MiB in [0.001, 4096]")
     if args.threads < 1:
         raise ValueError(f"--threads {args.threads}: give at least 1")
 
@@ -119,7 +132,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         server = EsdfServer(args.frames, args.snapshots, args.origin, extent=args.extent, voxel_size=args.voxel_size,
                             band=args.band, max_age=args.max_age, max_future=args.max_future, robot=robot,
-                            depth_filter=depth_filter)
+                            depth_filter=depth_filter, max_cameras=args.max_cameras,
+                            max_message_bytes=int(args.max_message_mb * 2**20), max_queued=args.max_queued)
     except zmq.ZMQError as exc:
         raise ValueError(f"--frames {args.frames} / --snapshots {args.snapshots}: cannot bind ({exc}); "
                          f"give free ports or other addresses") from exc

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -57,6 +58,14 @@ DEFAULT_MAX_VOXELS = 64 * 1024 * 1024
 """Memory budget: at most this many voxels per grid (256 MiB of float32)."""
 
 
+_FILE_FORMAT = "nudge.VoxelESDF/1"
+
+_F32_MAX = float(torch.finfo(torch.float32).max)
+
+MAX_LENGTH = 1e6
+"""Largest voxel size, band and origin coordinate accepted (metres, 1000 km): beyond it
+the grid's geometry overflows or loses all precision in float32."""
+
 MIN_VOXEL_SIZE = 1e-5
 """Smallest voxel edge accepted (metres): 10 µm, far below any depth sensor's resolution,
 and large enough that ``1 / voxel_size`` and the voxel indices stay exact in float32."""
@@ -66,9 +75,31 @@ def _check_voxel_size(voxel_size: float) -> float:
     v = float(voxel_size)
     if not (math.isfinite(v) and v > 0):
         raise ValueError(f"voxel_size must be a finite number > 0 (metres), got {voxel_size!r}")
+    if v > MAX_LENGTH:
+        raise ValueError(f"voxel_size {v!r} m is above {MAX_LENGTH:g} m; voxel sizes are in metres")
     if v < MIN_VOXEL_SIZE:
         raise ValueError(f"voxel_size {v!r} m is below {MIN_VOXEL_SIZE} m (10 µm); voxel sizes are in metres")
     return v
+
+
+def _check_origin(origin: object) -> tuple[float, float, float]:
+    """``origin`` as 3 finite floats, or ``ValueError`` (a NaN corner would put every
+    point outside the grid: an empty map, every obstacle silently gone)."""
+    try:
+        o = tuple(float(x) for x in origin)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        o = ()
+    if len(o) != 3 or not all(math.isfinite(x) and abs(x) <= MAX_LENGTH for x in o):
+        raise ValueError(f"origin must be 3 finite numbers (metres, |x| <= {MAX_LENGTH:g}), got {origin!r}")
+    return o  # type: ignore[return-value]
+
+
+def _check_stamp(stamp: object, name: str = "stamp") -> float | None:
+    if stamp is None:
+        return None
+    if isinstance(stamp, bool) or not isinstance(stamp, numbers.Real) or not math.isfinite(float(stamp)):
+        raise ValueError(f"{name} must be a finite number of seconds or None, got {stamp!r}")
+    return float(stamp)
 
 
 def grid_shape(
@@ -86,7 +117,10 @@ def grid_shape(
     if (shape is None) == (extent is None):
         raise ValueError("give exactly one of shape=(nx, ny, nz) or extent=(ex, ey, ez)")
     if extent is not None:
-        ext = [float(e) for e in extent]
+        try:
+            ext = [float(e) for e in extent]
+        except (TypeError, ValueError):
+            ext = []
         if len(ext) != 3 or not all(math.isfinite(e) and e > 0 for e in ext):
             raise ValueError(f"extent must be 3 finite lengths > 0 (metres), got {extent!r}")
         shp = tuple(int(math.ceil(e / vs - 1e-9)) for e in ext)
@@ -106,8 +140,8 @@ def grid_shape(
 
 
 def _distance(method: str, points, origin, shape, voxel_size, band):
-    if not (math.isfinite(float(band)) and band > 0):
-        raise ValueError(f"band must be a finite number > 0 (metres), got {band!r}")
+    if not (math.isfinite(float(band)) and 0 < band <= MAX_LENGTH):
+        raise ValueError(f"band must be a finite number in (0, {MAX_LENGTH:g}] (metres), got {band!r}")
     if method == "auto":
         method = "splat" if points.device.type == "cuda" else "edt"
     if method not in ("edt", "splat"):
@@ -116,11 +150,15 @@ def _distance(method: str, points, origin, shape, voxel_size, band):
 
 
 def _build_tables(values: torch.Tensor, origin: tuple[float, float, float], voxel_size: float, band: float,
-                  dtype: torch.dtype, device: torch.device):
-    """The query tables of :meth:`VoxelESDF.prepare` (built by ``ConstCache``, outside inference mode)."""
+                  padded: torch.Tensor | None, dtype: torch.dtype, device: torch.device):
+    """The query tables of :meth:`VoxelESDF.prepare` (built by ``ConstCache``, outside inference mode).
+    ``padded``: the grid already padded (``values`` is its interior), reused for its dtype and device."""
     nx, ny, nz = values.shape
-    pad = torch.nn.functional.pad(values.to(device, dtype)[None, None], (2, 2, 2, 2, 2, 2),
-                                  value=band)
+    if padded is not None and padded.dtype == dtype and padded.device == device:
+        pad = padded
+    else:
+        pad = torch.nn.functional.pad(values.to(device, dtype)[None, None], (2, 2, 2, 2, 2, 2),
+                                      value=band)
     flat = pad.reshape(-1)
     py, pz = ny + 4, nz + 4
     inv = 1.0 / voxel_size
@@ -152,38 +190,82 @@ class VoxelESDF:
         band: truncation band (metres): values are clamped to ``[-band, band]``.
         stamp: capture time (seconds, sender's clock) of the newest data, or None.
         oob: ``"free"`` (default) or ``"raise"`` for queries outside the grid box.
+        oldest_stamp: capture time of the *oldest* data in the map (several cameras:
+            the oldest fused frame), ``<= stamp``; None means ``stamp``. A map is as
+            old as its oldest part: the live client judges freshness by it.
     """
 
     def __init__(self, values: torch.Tensor, origin: Sequence[float], voxel_size: float,
                  band: float = 0.10, stamp: float | None = None, oob: str = "free",
-                 max_voxels: int = DEFAULT_MAX_VOXELS) -> None:
+                 max_voxels: int = DEFAULT_MAX_VOXELS, oldest_stamp: float | None = None) -> None:
         vs = _check_voxel_size(voxel_size)
         values = check_tensor(values, "values", min_ndim=3, expected="[nx, ny, nz]")
         if values.ndim != 3:
             raise ValueError(f"values must have shape [nx, ny, nz], got {tuple(values.shape)}")
         grid_shape(tuple(values.shape), None, vs, max_voxels)
-        o = [float(x) for x in origin]
-        if len(o) != 3 or not all(math.isfinite(x) for x in o):
-            raise ValueError(f"origin must be 3 finite numbers (metres), got {origin!r}")
-        if not (math.isfinite(float(band)) and band > 0):
-            raise ValueError(f"band must be > 0 (metres), got {band!r}")
+        o = _check_origin(origin)
+        if isinstance(band, bool) or not isinstance(band, numbers.Real) or not (math.isfinite(band) and 0 < band <= _F32_MAX):
+            raise ValueError(f"band must be a finite number > 0 (metres, finite in float32), got {band!r}")
         if oob not in ("free", "raise"):
             raise ValueError(f"oob must be 'free' or 'raise', got {oob!r}")
-        self._set(values.clamp(-band, band), tuple(o), vs, float(band), stamp, oob)
+        stamp, oldest_stamp = _check_stamp(stamp), _check_stamp(oldest_stamp, "oldest_stamp")
+        if oldest_stamp is not None and (stamp is None or oldest_stamp > stamp):
+            raise ValueError(f"oldest_stamp {oldest_stamp!r} must be <= stamp {stamp!r} (and needs a stamp)")
+        self._set(values.clamp(-band, band), o, vs, float(band), stamp, oob, oldest_stamp)
 
-    def _set(self, values, origin, voxel_size, band, stamp, oob) -> None:
+    def _set(self, values, origin, voxel_size, band, stamp, oob, oldest_stamp=None, padded=None) -> None:
         self.values, self.origin, self.voxel_size, self.band = values, origin, voxel_size, band
         self.stamp, self.oob = stamp, oob
+        self.oldest_stamp = stamp if oldest_stamp is None else oldest_stamp
         self._empty: bool | None = None
         # Per (dtype, device), on demand. The builder holds the values, not self: no
         # reference cycle, so a dropped snapshot is freed at once.
-        self._tables = ConstCache(functools.partial(_build_tables, values, origin, voxel_size, band), eager=False)
+        self._tables = ConstCache(functools.partial(_build_tables, values, origin, voxel_size, band, padded),
+                                  eager=False)
 
     @classmethod
-    def _trusted(cls, values, origin, voxel_size, band, stamp) -> VoxelESDF:
+    def _trusted(cls, values, origin, voxel_size, band, stamp, oldest_stamp=None) -> VoxelESDF:
         """Builders' constructor: values already checked, finite and clamped to the band."""
         self = cls.__new__(cls)
-        self._set(values, tuple(float(x) for x in origin), float(voxel_size), float(band), stamp, "free")
+        self._set(values, tuple(float(x) for x in origin), float(voxel_size), float(band), stamp, "free",
+                  oldest_stamp)
+        return self
+
+    @classmethod
+    def _from_buffer(cls, values: torch.Tensor, origin: Sequence[float], voxel_size: float, band: float,
+                     stamp: float, oldest_stamp: float | None = None,
+                     max_voxels: int = DEFAULT_MAX_VOXELS) -> VoxelESDF:
+        """The constructor for a received grid (``values`` float32, e.g. a view of a
+        message): the same checks and the same numbers as :class:`VoxelESDF`'s, in three
+        passes that do not hold the GIL -- one ``aminmax`` (finiteness and emptiness),
+        the clamped values written into the interior of the padded table, and its two
+        padding layers filled with ``+band`` (``values`` is then a view of the padded
+        float32 table)."""
+        vs = _check_voxel_size(voxel_size)
+        if values.ndim != 3 or values.dtype != torch.float32:
+            raise ValueError(f"values must be a float32 [nx, ny, nz] tensor, got {values.dtype} "
+                             f"{tuple(values.shape)}")
+        grid_shape(tuple(values.shape), None, vs, max_voxels)
+        o = _check_origin(origin)
+        if isinstance(band, bool) or not isinstance(band, numbers.Real) or not (math.isfinite(band) and 0 < band <= _F32_MAX):
+            raise ValueError(f"band must be a finite number > 0 (metres, finite in float32), got {band!r}")
+        stamp, oldest_stamp = _check_stamp(stamp), _check_stamp(oldest_stamp, "oldest_stamp")
+        if oldest_stamp is not None and (stamp is None or oldest_stamp > stamp):
+            raise ValueError(f"oldest_stamp {oldest_stamp!r} must be <= stamp {stamp!r} (and needs a stamp)")
+        with torch.inference_mode(False):
+            lo, hi = torch.aminmax(values)  # NaN propagates
+            if not (math.isfinite(float(lo)) and math.isfinite(float(hi))):
+                raise ValueError(f"values contain NaN/Inf (shape {tuple(values.shape)})")
+            nx, ny, nz = values.shape
+            pad = torch.empty((nx + 4, ny + 4, nz + 4), dtype=torch.float32, device=values.device)
+            interior = pad[2:-2, 2:-2, 2:-2]
+            torch.clamp(values, -float(band), float(band), out=interior)  # touches the memory once
+            for shell in (pad[:2], pad[-2:], pad[2:-2, :2], pad[2:-2, -2:], pad[2:-2, 2:-2, :2],
+                          pad[2:-2, 2:-2, -2:]):
+                shell.fill_(float(band))  # the two padding layers only
+        self = cls.__new__(cls)
+        self._set(interior, o, vs, float(band), stamp, "free", oldest_stamp, padded=pad)
+        self._empty = bool(lo >= band)
         return self
 
     # ------------------------------------------------------------------ builders
@@ -198,6 +280,7 @@ class VoxelESDF:
         ``extent`` (metres, rounded up to whole voxels).
         """
         shp = grid_shape(shape, extent, voxel_size, max_voxels)
+        origin = _check_origin(origin)
         pts = check_tensor(points, "points", last_dims=(3,), min_ndim=2, expected="[N, 3]").reshape(-1, 3)
         if pts.dtype not in (torch.float32, torch.float64):
             raise ValueError(f"points must be float32 or float64, got {pts.dtype}")
@@ -231,6 +314,7 @@ class VoxelESDF:
             frames = [frames]
         frames = list(frames)
         shp = grid_shape(shape, extent, voxel_size, max_voxels)
+        origin = _check_origin(origin)
         flt = depth_filter or DepthFilter()
         lo = [float(x) for x in origin]
         pts, valid = frames_to_points(frames, flt, stride=stride, voxel_size=voxel_size, robot=robot, q=q,
@@ -241,7 +325,8 @@ class VoxelESDF:
         ins = carve_sign(in_band, org, voxel_size, frames, valid, box).T  # [3, M] inside voxels
         dist.index_put_(tuple(ins), -dist[tuple(ins)])
         stamps = [f.stamp for f in frames if f.stamp is not None]
-        return cls._trusted(dist, origin, voxel_size, band, max(stamps) if stamps else None)
+        return cls._trusted(dist, origin, voxel_size, band, max(stamps) if stamps else None,
+                            min(stamps) if stamps else None)
 
     # ------------------------------------------------------------------ protocol
     @property
@@ -372,20 +457,59 @@ class VoxelESDF:
     # ------------------------------------------------------------------ utilities
     def to(self, device: torch.device | str) -> VoxelESDF:
         """The same snapshot with its values on ``device``."""
-        return VoxelESDF(self.values.to(device), self.origin, self.voxel_size, self.band, self.stamp, self.oob)
+        return VoxelESDF(self.values.to(device), self.origin, self.voxel_size, self.band, self.stamp, self.oob,
+                         oldest_stamp=self.oldest_stamp)
 
     def save(self, path: str | Path) -> None:
-        """Write the snapshot (values, origin, voxel size, band, stamp) with ``torch.save``."""
-        torch.save(dict(format="nudge.VoxelESDF/1", values=self.values.cpu(), origin=list(self.origin),
-                        voxel_size=self.voxel_size, band=self.band, stamp=self.stamp, oob=self.oob), str(path))
+        """Write the snapshot (values, origin, voxel size, band, stamps) with ``torch.save``:
+        a zip holding one dict of plain numbers, strings and one tensor (see :meth:`load`)."""
+        torch.save(dict(format=_FILE_FORMAT, values=self.values.detach().cpu().contiguous(),
+                        origin=list(self.origin), voxel_size=self.voxel_size, band=self.band, stamp=self.stamp,
+                        oob=self.oob, oldest_stamp=self.oldest_stamp), str(path))
 
     @classmethod
-    def load(cls, path: str | Path, device: torch.device | str = "cpu") -> VoxelESDF:
-        """Read a file written by :meth:`save` (tensors only; ValueError if it is not one)."""
-        d = torch.load(str(path), map_location=device, weights_only=True)
-        if not isinstance(d, dict) or d.get("format") != "nudge.VoxelESDF/1":
-            raise ValueError(f"{path} is not a nudge VoxelESDF file")
-        return cls(d["values"], d["origin"], d["voxel_size"], d["band"], d["stamp"], d["oob"])
+    def load(cls, path: str | Path, device: torch.device | str = "cpu",
+             max_voxels: int = DEFAULT_MAX_VOXELS) -> VoxelESDF:
+        """Read a file written by :meth:`save`; safe on untrusted files.
+
+        Nothing in the file is executed: ``torch.load(weights_only=True)`` unpickles only
+        tensors and plain containers/numbers/strings (no classes, no code), the file's
+        size is checked against the memory budget before it is read, and every field is
+        validated like the constructor's arguments. Anything else -- random bytes, a
+        truncated file, another pickle, a missing or ill-typed field, NaN values --
+        raises ``ValueError`` naming the file and what was expected (a missing file
+        stays ``FileNotFoundError``).
+        """
+        path = Path(path)
+        expected = (f"expected a nudge VoxelESDF file written by VoxelESDF.save (a torch.save zip of a dict with "
+                    f"format={_FILE_FORMAT!r}, values [nx, ny, nz] float tensor, origin, voxel_size, band, "
+                    f"stamp, oob)")
+        size = path.stat().st_size  # FileNotFoundError / PermissionError as they are
+        if size > 8 * max_voxels + (1 << 20):
+            raise ValueError(f"{path}: {size:,} bytes, larger than any grid within max_voxels={max_voxels:,}; "
+                             f"{expected}")
+        try:
+            d = torch.load(str(path), map_location="cpu", weights_only=True)
+        except Exception as exc:  # noqa: BLE001 - UnpicklingError, RuntimeError (bad zip), EOFError, ...
+            raise ValueError(f"{path}: not a readable VoxelESDF file ({type(exc).__name__}: "
+                             f"{str(exc).splitlines()[0][:200] if str(exc) else ''}); {expected}") from None
+        if not isinstance(d, dict) or d.get("format") != _FILE_FORMAT:
+            raise ValueError(f"{path} is not a nudge VoxelESDF file; {expected}")
+        missing = [k for k in ("values", "origin", "voxel_size", "band", "stamp", "oob") if k not in d]
+        if missing:
+            raise ValueError(f"{path}: missing field(s) {missing}; {expected}")
+        v = d["values"]
+        if not isinstance(v, torch.Tensor) or v.dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"{path}: 'values' must be a float32/float64 tensor, got "
+                             f"{v.dtype if isinstance(v, torch.Tensor) else type(v).__name__}; {expected}")
+        vs = d["voxel_size"]
+        if isinstance(vs, bool) or not isinstance(vs, numbers.Real):
+            raise ValueError(f"{path}: 'voxel_size' must be a number, got {vs!r}; {expected}")
+        try:
+            return cls(v.to(device), d["origin"], vs, d["band"], d["stamp"], d["oob"], max_voxels=max_voxels,
+                       oldest_stamp=d.get("oldest_stamp"))
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"{path}: bad VoxelESDF field: {exc}") from None
 
     def __repr__(self) -> str:
         return (f"VoxelESDF(shape={self.shape}, origin={self.origin}, voxel_size={self.voxel_size}, "
