@@ -1,0 +1,235 @@
+"""Closed-loop LIBERO-Object episodes: observe, sample a chunk, execute part of it, replan.
+
+One episode on a :class:`~nudge.bench.libero.env.LiberoTask`::
+
+    obs = task.reset(init, condition, seed)            # obstacles drawn from the seed
+    10 no-op steps (the items settle, as before every demonstration; not counted)
+    every EXEC_STEPS control steps:
+        s = state_vector(obs, ...)                      # the policy's low-dimensional state
+        A = method.plan(task, s, noise)                  # [10, 7] LIBERO actions
+    execute A[j], j = 0 .. EXEC_STEPS - 1                # task.step: contact from MuJoCo
+    stop at LIBERO's success (task.check_success()) or MAX_STEPS
+
+**Executed steps.** ``EXEC_STEPS = 5`` of the ``H = 10`` actions run before replanning
+(openpi's LIBERO setting, ``replan_steps = 5``): at 20 Hz that is a new chunk, a new
+depth view and a new ESDF every 0.25 s, while the executed half is the part of the chunk
+the EEF-delta decoder predicts best (its error against the controller grows along the
+chunk) and the half the guide's cost still covers with five steps of look-ahead.
+
+**Methods.** :class:`Unguided` samples the policy; :class:`Nudge` renders one depth view
+(``task.render()``), builds the ESDF (``task.esdf(view)``: 2 cm voxels, the paper's mask,
+self-filtered, in the robot's base frame), and samples with
+``Guide(CollisionCost(task.robot, esdf, d_safe), policy.decoder(...), rho=, kappa=)`` and
+``q_t`` = the simulator's joints. The gripper action is its sign (the expert only
+ever commands -1 or +1); all actions are clipped to [-1, 1].
+
+**Noise.** Replan ``r`` of an episode draws its initial noise ``[1, 10, 7]`` from
+``torch.Generator`` seeded by :func:`noise_seed` ``(noise_seed, task, init)``, in order:
+identical across methods and obstacle conditions (up to where their episodes diverge in
+length). Obstacles come from ``seed`` through the task's own draw, identical across methods.
+
+**Metrics** per episode (:func:`run_episode`): ``success`` (LIBERO's rule at any step),
+``steps``, ``contact_steps`` (control steps whose ``info["contact"].any``: an obstacle
+touching a robot geom or the target, from MuJoCo), ``first_contact``, ``replans``, the
+mean planning time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Protocol, Sequence
+
+import numpy as np
+import torch
+
+import nudge
+
+from .policy import HORIZON, NOMINAL_SCALE, LiberoPolicy, state_vector
+
+__all__ = ["EXEC_STEPS", "MAX_STEPS", "Planner", "Unguided", "Nudge", "EpisodeRecord", "run_episode", "noise_seed",
+           "calibrate", "grad_norms"]
+
+EXEC_STEPS = 5
+MAX_STEPS = 280  # LIBERO's own evaluation budget for libero_object (openpi uses the same)
+
+
+def noise_seed(seed: int, task: int, init: int) -> int:
+    """The generator seed of one episode's replan noise (module doc)."""
+    return int(np.random.SeedSequence([int(seed), int(task), int(init)]).generate_state(1, np.uint64)[0] >> 1)
+
+
+class Planner(Protocol):
+    """A method under test: one chunk of LIBERO actions ``[10, 7]`` per replan."""
+
+    name: str
+
+    def plan(self, task, state: np.ndarray, noise: torch.Tensor) -> np.ndarray: ...
+
+
+def _finish(policy: LiberoPolicy, A: torch.Tensor) -> np.ndarray:
+    a = policy.actions(A)[0].double().numpy().copy()
+    a[:, 6] = np.where(a[:, 6] >= 0, 1.0, -1.0)
+    return a
+
+
+class Unguided:
+    """The policy alone."""
+
+    name = "Unguided"
+
+    def __init__(self, policy: LiberoPolicy) -> None:
+        self.policy = policy
+
+    def plan(self, task, state, noise):
+        return _finish(self.policy, self.policy.sample(state, noise=noise))
+
+
+class Nudge:
+    """NUDGE with a fresh one-view ESDF per replan (module doc).
+
+    Args:
+        policy: the LIBERO policy.
+        rho, kappa: the normalized weight and the calibrated gradient scale (or ``w`` alone).
+        d_safe: the hinge's margin (m).
+        action_scale: the decoder's metres / radians per unit action (default nominal).
+        schedule: the guide's schedule (``"all"`` or ``("last", n)``).
+    """
+
+    def __init__(self, policy: LiberoPolicy, rho: float | None = None, kappa: float | None = None, *,
+                 w: float | None = None, d_safe: float = 0.03, action_scale: Sequence[float] = NOMINAL_SCALE,
+                 schedule="all", robot=None) -> None:
+        from .robot import libero_robot
+
+        self.policy, self.rho, self.kappa, self.w, self.d_safe, self.schedule = policy, rho, kappa, w, d_safe, schedule
+        self.robot = robot if robot is not None else libero_robot()
+        self.decoder = policy.decoder(self.robot, action_scale=action_scale)
+        self.name = f"NUDGE rho={rho:g}" if rho is not None else f"NUDGE w={w:g}"
+        self.timing = {"view_s": 0.0, "esdf_s": 0.0, "sample_s": 0.0, "n": 0}
+
+    def guide(self, task) -> nudge.Guide:
+        """The guide of the current scene: one view, its ESDF, the cost."""
+        t0 = time.perf_counter()
+        view = task.render()
+        t1 = time.perf_counter()
+        esdf = task.esdf(view)
+        t2 = time.perf_counter()
+        self.timing["view_s"] += t1 - t0
+        self.timing["esdf_s"] += t2 - t1
+        cost = nudge.CollisionCost(self.robot, esdf, d_safe=self.d_safe)
+        if self.rho is not None:
+            return nudge.Guide(cost, self.decoder, rho=self.rho, kappa=self.kappa, schedule=self.schedule)
+        return nudge.Guide(cost, self.decoder, w=self.w, schedule=self.schedule)
+
+    def plan(self, task, state, noise):
+        guide = self.guide(task)
+        q = torch.as_tensor(task.q, dtype=torch.float32)[None]
+        t0 = time.perf_counter()
+        A = self.policy.sample(state, noise=noise, guide=guide, q_t=q)
+        self.timing["sample_s"] += time.perf_counter() - t0
+        self.timing["n"] += 1
+        return _finish(self.policy, A)
+
+
+@dataclass
+class EpisodeRecord:
+    """One episode's outcome (module doc)."""
+
+    task: int
+    init: int
+    condition: str
+    method: str
+    seed: int
+    success: bool
+    steps: int
+    contact_steps: int
+    first_contact: int | None
+    replans: int
+    plan_ms: float
+    seconds: float
+    obstacles: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def run_episode(task, planner: Planner, policy: LiberoPolicy, init: int, condition: str = "none", seed: int = 0,
+                noise_seed_: int = 0, max_steps: int = MAX_STEPS, exec_steps: int = EXEC_STEPS,
+                on_replan=None) -> EpisodeRecord:
+    """Run one closed-loop episode (module doc). ``on_replan(task, state, chunk)`` is
+    called with every planned chunk (calibration uses it)."""
+    if not 1 <= int(exec_steps) <= HORIZON:
+        raise ValueError(f"exec_steps must be in 1..{HORIZON}, got {exec_steps}")
+    t_start = time.perf_counter()
+    from .expert import NOOP, SETTLE_STEPS
+
+    obs = task.reset(init, n_obstacles=condition, seed=seed)
+    task.data.qacc_warmstart[:] = 0.0  # no dependence on the episode this process ran before
+    for _ in range(SETTLE_STEPS):  # the items settle first, as in the demonstrations (not counted)
+        obs, _, _, _ = task.step(np.asarray(NOOP))
+    gen = torch.Generator().manual_seed(noise_seed(noise_seed_, task.index, init))
+    success, contact_steps, first_contact, replans, plan_s = False, 0, None, 0, 0.0
+    step, chunk = 0, None
+    while step < max_steps:
+        if step % exec_steps == 0:
+            state = state_vector(obs, task.target, task.basket, task.index)
+            noise = torch.randn(1, HORIZON, 7, generator=gen)
+            t0 = time.perf_counter()
+            chunk = planner.plan(task, state, noise)
+            plan_s += time.perf_counter() - t0
+            replans += 1
+            if on_replan is not None:
+                on_replan(task, state, chunk)
+        obs, _, _, info = task.step(chunk[step % exec_steps])
+        step += 1
+        if info["contact"].any:
+            contact_steps += 1
+            if first_contact is None:
+                first_contact = step
+        if task.check_success():
+            success = True
+            break
+    obstacles = [[*map(float, o.center), float(o.radius)] for o in task.obstacles]
+    return EpisodeRecord(int(task.index), int(init), str(condition), planner.name, int(seed), success, step,
+                         contact_steps, first_contact, replans, round(1000 * plan_s / max(replans, 1), 2),
+                         round(time.perf_counter() - t_start, 2), obstacles)
+
+
+# --------------------------------------------------------------------------- kappa
+def grad_norms(cost: "nudge.CollisionCost", decoder, A: torch.Tensor, q_t: torch.Tensor) -> torch.Tensor:
+    """``l_inf`` norms of ``dC/dA`` per chunk (what :func:`nudge.calibrate_kappa` takes the median of)."""
+    with torch.inference_mode():
+        _, g = nudge.Guide(cost, decoder, w=1.0).gradient(A, q_t)
+    return g.reshape(g.shape[0], -1).abs().amax(-1)
+
+
+def calibrate(task, policy: LiberoPolicy, inits: Sequence[int], condition: str = "one", seed: int = 0,
+              noise_seed_: int = 0, d_safe: float = 0.03, action_scale: Sequence[float] = NOMINAL_SCALE,
+              max_steps: int = MAX_STEPS) -> tuple["nudge.KappaCalibration", list[EpisodeRecord], torch.Tensor]:
+    """kappa (SPEC section 3) on calibration episodes of one task: the unguided policy's
+    rollouts from ``inits`` (never test init states), every planned chunk scored against
+    that replan's own one-view ESDF. Returns the calibration, the episodes' records and
+    every chunk's gradient norm ``[N]`` (to pool several tasks' norms before the median)."""
+    from .env import is_test_init
+
+    bad = [i for i in inits if is_test_init(i)]
+    if bad:
+        raise ValueError(f"calibration must not use the test init states {bad}")
+    nudger = Nudge(policy, w=1.0, d_safe=d_safe, action_scale=action_scale, robot=task.robot)
+    norms, records = [], []
+
+    def score(task_, state, chunk):
+        guide = nudger.guide(task_)
+        A = policy.normalizer.normalize(torch.as_tensor(chunk, dtype=torch.float32))[None]
+        q = torch.as_tensor(task_.q, dtype=torch.float32)[None]
+        norms.append(grad_norms(guide.cost, nudger.decoder, A, q))
+
+    for i in inits:
+        records.append(run_episode(task, Unguided(policy), policy, i, condition, seed, noise_seed_, max_steps,
+                                   on_replan=score))
+    allv = torch.cat(norms) if norms else torch.zeros(0)
+    nz = allv[allv > 0]
+    meta = {"task": int(task.index), "inits": list(map(int, inits)), "condition": condition, "seed": seed,
+            "d_safe": d_safe, "action_scale": list(map(float, action_scale))}
+    kappa = float(nz.double().median()) if nz.numel() else float("nan")
+    return nudge.KappaCalibration(kappa, int(allv.numel()), int(nz.numel()), d_safe, meta), records, allv
