@@ -128,12 +128,74 @@ class _Train:
         return 0
 
 
+class _Libero:
+    """``nudge bench libero``: the policy in closed loop, unguided and NUDGE (``bench/libero/run.py``)."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        from nudge.bench.libero import run as libero_run
+
+        libero_run.add_arguments(p)
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        from nudge.bench.libero import require_libero
+        from nudge.bench.libero import run as libero_run
+
+        libero_run.check_arguments(args)
+        require_libero()
+        return libero_run.run(args)
+
+
+class _LiberoTrain:
+    """``nudge bench libero-train``: the flow-matching policy from the demonstrations (``bench/libero/train.py``)."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--demos", type=Path, default=Path("data/libero_demos"),
+                       help="folder (or one file) of nudge bench libero-demos HDF5 files (default data/libero_demos)")
+        p.add_argument("--out", type=Path, default=Path("data/libero_policy.safetensors"),
+                       help="checkpoint to write; loss log, loss plot and a provenance README beside it "
+                            "(default data/libero_policy.safetensors)")
+        p.add_argument("--steps", type=int, default=20_000, help="optimizer steps (default 20,000)")
+        p.add_argument("--batch", type=int, default=256, help="batch size (default 256)")
+        p.add_argument("--hidden", type=int, default=256, help="hidden width of the denoiser (default 256)")
+        p.add_argument("--depth", type=int, default=4, help="residual blocks of the denoiser (default 4)")
+        p.add_argument("--lr", type=float, default=3e-4, help="peak learning rate (default 3e-4)")
+        p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+        p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        import sys
+
+        from nudge.bench.libero.train import TrainConfig, data_digest, load_demos, train, write_readme
+
+        for name in ("steps", "batch", "hidden", "depth", "threads"):
+            check_positive("--" + name, getattr(args, name))
+        if not (math.isfinite(args.lr) and args.lr > 0):
+            raise ValueError(f"--lr must be > 0, got {args.lr!r}")
+        episodes = load_demos(args.demos)
+        files = sorted(Path(args.demos).glob("*.hdf5")) if Path(args.demos).is_dir() else [Path(args.demos)]
+        cfg = TrainConfig(steps=args.steps, batch=args.batch, hidden=args.hidden, depth=args.depth, lr=args.lr,
+                          seed=args.seed, threads=args.threads)
+        prov = {"data": {"files": f"{len(files)} files under {args.demos}", "sha256": data_digest(args.demos)}}
+        policy = train(episodes, args.out, cfg, progress=not args.no_progress, provenance=prov)
+        command = "nudge bench libero-train " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else "nudge bench libero-train"
+        readme = write_readme(args.out, policy.info, command)
+        print(f"wrote {args.out}, {Path(args.out).with_suffix('.loss.png')}, {readme}")
+        return 0
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``nudge bench`` benchmarks, one sub-command each."""
     sub = parser.add_subparsers(dest="benchmark", metavar="benchmark", required=True)
     add_command(sub, "sphere", "every method on the sphere-manifold benchmark: table, JSON, figures", _Sphere)
     add_command(sub, "sphere-demos", "generate the sphere-manifold task's 21,760 demonstrations", _Demos)
     add_command(sub, "sphere-train", "train the sphere-manifold diffusion policy (DDPM)", _Train)
+    add_command(sub, "libero-train", "train the LIBERO-Object flow-matching policy on the demonstrations", _LiberoTrain)
+    add_command(sub, "libero", "the LIBERO-Object policy in closed loop, unguided and NUDGE: table, JSON", _Libero)
 
 
 def run(args: argparse.Namespace) -> int:
