@@ -184,3 +184,32 @@ def test_quick_smoke(tmp_path):
     assert rec["quick"] and {e["method_key"] for e in rec["episodes"]} == {"unguided", "nudge"}
     assert len(rec["episodes"]) == 4 and rec["kappa"] > 0
     assert "smoke test" in (tmp_path / "libero.md").read_text()
+
+
+def test_summary_rates():
+    from nudge.bench.libero.run import summarize
+
+    recs = [dict(task=0, init=0, condition="one", method="Unguided", success=True, steps=100, contact_steps=10,
+                 plan_ms=1.0),
+            dict(task=1, init=0, condition="one", method="Unguided", success=False, steps=300, contact_steps=0,
+                 plan_ms=3.0)]
+    (row,) = summarize(recs)["overall"]
+    assert row["episodes"] == 2 and row["success"] == 50.0 and row["coll_ep"] == 50.0
+    assert row["coll_rate"] == pytest.approx(100 * 10 / 400)  # steps in contact over all steps
+    assert [r["task"] for r in summarize(recs)["per_task"]] == [0, 1]
+
+
+def test_bad_arguments_are_one_line_errors():
+    import argparse
+
+    from nudge.bench.libero.run import add_arguments, check_arguments
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    for argv, match in ((["--tasks", "12"], "--tasks"), (["--conditions", "two"], "--conditions"),
+                        (["--methods", "rail"], "--methods"), (["--calib-inits", "3"], "test init"),
+                        (["--rho", "1.0"], "--rho"), (["--exec-steps", "11"], "--exec-steps"),
+                        (["--action-scale", "1,2"], "--action-scale"), (["--workers", "0"], "--workers")):
+        with pytest.raises(ValueError, match=match):
+            check_arguments(p.parse_args(argv))
+    check_arguments(p.parse_args([]))

@@ -119,8 +119,19 @@ def _task(index: int):
 
         if _TASK is not None:
             _TASK.close()
+        else:
+            import atexit
+
+            atexit.register(_close_task)  # the renderer is released before the interpreter tears EGL down
         _TASK = LiberoTask(index)
     return _TASK
+
+
+def _close_task() -> None:
+    global _TASK
+    if _TASK is not None:
+        _TASK.close()
+        _TASK = None
 
 
 def _policy(path):
@@ -320,6 +331,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if pool is not None:
             pool.shutdown()
+        _close_task()
     keep = {(t, i, c, m) for t in tasks for i in inits for c in conds for m in methods}
     records = [r for r in read_records(out) if (r["task"], r["init"], r["condition"], r["method_key"]) in keep]
     summary = summarize(records)
