@@ -128,6 +128,78 @@ class _Train:
         return 0
 
 
+def _int_list(text: str) -> list[int]:
+    """``"10-19,25"`` -> ``[10, ..., 19, 25]``."""
+    out = []
+    for part in str(text).split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if "-" in part:
+            a, b = part.split("-", 1)
+            out.extend(range(int(a), int(b) + 1))
+        else:
+            out.append(int(part))
+    return out
+
+
+class _LiberoDemos:
+    """``nudge bench libero-demos``: the scripted expert's demonstrations (``bench/libero/demos.py``)."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--out", type=Path, default=Path("data/libero_demos"),
+                       help="output folder, one LIBERO-layout HDF5 file per task (default data/libero_demos)")
+        p.add_argument("--tasks", default="all",
+                       help="LIBERO-Object task indices (0-9) or names, comma-separated, ranges like 0-4 "
+                            "(default all)")
+        p.add_argument("--inits", default="10-49",
+                       help="init states, e.g. 10-49 or 10,12 (default 10-49; 0-9 are test episodes and refused)")
+        p.add_argument("--variants", type=int, default=1,
+                       help="demos per init state, each with its own draw (default 1)")
+        p.add_argument("--seed", type=int, default=0, help="random seed of the expert's variation (default 0)")
+        p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        from nudge.bench.libero import require_libero, task_index
+        from nudge.bench.libero.demos import digest, demo_path, generate
+
+        check_positive("--workers", args.workers)
+        check_positive("--variants", args.variants)
+        if args.tasks == "all":
+            tasks = list(range(10))
+        else:
+            tasks = []
+            for part in args.tasks.split(","):
+                part = part.strip()
+                if part and (part[0].isdigit()):
+                    tasks.extend(task_index(i) for i in _int_list(part))
+                elif part:
+                    tasks.append(task_index(part))
+        try:
+            inits = _int_list(args.inits)
+        except ValueError:
+            raise ValueError(f"--inits must be integers or ranges like 10-49, got {args.inits!r}") from None
+        require_libero()
+        summary = generate(args.out, tasks, inits, seed=args.seed, workers=args.workers, variants=args.variants,
+                           progress=not args.no_progress)
+        n_ok = n_fail = 0
+        for name, s in summary.items():
+            n_ok, n_fail = n_ok + s["ok"], n_fail + s["failed"]
+            run = s["ok"] + s["failed"]
+            mean_s = sum(s["seconds"]) / run if run else float("nan")
+            print(f"{name}: {s['ok']} written, {s['failed']} failed, {s['skipped']} already done"
+                  + (f", {mean_s:.1f} s/episode" if run else ""))
+        print(f"{n_ok} demonstrations written, {n_fail} failed expert episodes (not written)")
+        for t in tasks:
+            path = demo_path(args.out, t)
+            if path.exists():
+                print(f"{path}  sha256 {digest(path)[:16]}")
+        return 0
+
+
 class _Libero:
     """``nudge bench libero``: the policy in closed loop, unguided and NUDGE (``bench/libero/run.py``)."""
 
@@ -194,6 +266,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_command(sub, "sphere", "every method on the sphere-manifold benchmark: table, JSON, figures", _Sphere)
     add_command(sub, "sphere-demos", "generate the sphere-manifold task's 21,760 demonstrations", _Demos)
     add_command(sub, "sphere-train", "train the sphere-manifold diffusion policy (DDPM)", _Train)
+    add_command(sub, "libero-demos", "generate LIBERO-Object demonstrations with the scripted expert "
+                "(LIBERO's HDF5 layout; resumable)", _LiberoDemos)
     add_command(sub, "libero-train", "train the LIBERO-Object flow-matching policy on the demonstrations", _LiberoTrain)
     add_command(sub, "libero", "the LIBERO-Object policy in closed loop, unguided and NUDGE: table, JSON", _Libero)
 
