@@ -25,9 +25,10 @@ itself never sees an obstacle: it was trained on obstacle-free demonstrations.
 on :func:`~nudge.bench.libero.robot.libero_robot` (end effector = robosuite's grip site),
 base-frame deltas (LIBERO-Object's base is a translation of the world frame),
 ``action_dim=7`` with the gripper passed through, the policy's normalizer, and an
-``action_scale`` per arm dim: the nominal ``(0.05,) * 3 + (0.5,) * 3`` or the displacement
-actually produced per unit action (the controller reaches about a quarter of the nominal
-5 cm per step, docs/libero.md).
+``action_scale`` per arm dim: the nominal ``(0.05,) * 3 + (0.5,) * 3`` (the default of
+:meth:`LiberoPolicy.decoder`) or :data:`FITTED_SCALE`, the displacement actually produced
+per unit action and step (the controller reaches about a quarter of the nominal 5 cm per
+step; the closed-loop benchmark uses the fit).
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ from nudge.samplers import flow_sample
 
 from ..sphere.policy import ChunkDenoiser
 
-__all__ = ["LiberoPolicy", "state_vector", "STATE_DIM", "HORIZON", "ACTION_DIM", "NUM_STEPS", "NOMINAL_SCALE",
+__all__ = ["LiberoPolicy", "state_vector", "STATE_DIM", "HORIZON", "ACTION_DIM", "NUM_STEPS", "NOMINAL_SCALE", "FITTED_SCALE",
            "PRETRAINED", "pretrained_path", "load_pretrained"]
 
 HORIZON = 10
@@ -55,6 +56,10 @@ NUM_STEPS = 10
 N_TASKS = 10
 STATE_DIM = 3 + 6 + 2 + 3 + 3 + N_TASKS
 NOMINAL_SCALE = (0.05, 0.05, 0.05, 0.5, 0.5, 0.5)
+# What the OSC controller actually does per unit action and control step: the per-axis gain
+# fit of :mod:`nudge.bench.libero.fidelity` (position k = 9.8 / 12.0 / 11.4 mm, rotation
+# 0.106 / 0.081 / 0.097 rad; contact-free steps of random and expert rollouts, docs/libero.md)
+FITTED_SCALE = (0.00978, 0.01196, 0.01138, 0.1062, 0.0806, 0.0971)
 PRETRAINED = "libero_policy.safetensors"
 MIN_ACTION_RANGE = 0.05  # a min-max range below this (a nearly constant dim) is widened to it
 T_EMBED = 1000.0  # flow time t in [0, 1] -> the denoiser's sinusoidal embedding input

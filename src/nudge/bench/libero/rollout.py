@@ -92,7 +92,8 @@ class Nudge:
         policy: the LIBERO policy.
         rho, kappa: the normalized weight and the calibrated gradient scale (or ``w`` alone).
         d_safe: the hinge's margin (m).
-        action_scale: the decoder's metres / radians per unit action (default nominal).
+        action_scale: the decoder's metres / radians per unit action (default nominal;
+            ``nudge bench libero`` passes :data:`~.policy.FITTED_SCALE`).
         schedule: the guide's schedule (``"all"`` or ``("last", n)``).
     """
 

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..report import machine_info, markdown_table
-from .policy import NOMINAL_SCALE
+from .policy import FITTED_SCALE, NOMINAL_SCALE
 
 __all__ = ["add_arguments", "check_arguments", "run", "summarize", "QUICK_NOTE"]
 
@@ -60,8 +60,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--d-safe", type=float, default=0.03, help="the cost's margin in m (default 0.03)")
     p.add_argument("--kappa", type=float, default=None, help="skip calibration and use this kappa")
     p.add_argument("--calib-inits", default="10,11", help="non-test init states for kappa (default 10,11)")
-    p.add_argument("--action-scale", default="nominal",
-                   help="decoder m and rad per unit action: 'nominal' (0.05 x3, 0.5 x3) or six comma-separated numbers")
+    p.add_argument("--action-scale", default="fitted",
+                   help="the decoder's m and rad per unit action: 'fitted' (the controller's measured gain, default), "
+                        "'nominal' (0.05 x3, 0.5 x3) or six comma-separated numbers")
     p.add_argument("--seed", type=int, default=0, help="obstacle-draw seed (default 0)")
     p.add_argument("--noise-seed", type=int, default=0, help="sampler-noise seed (default 0)")
     p.add_argument("--max-steps", type=int, default=280, help="control steps per episode (default 280, LIBERO's)")
@@ -102,9 +103,11 @@ def check_arguments(args: argparse.Namespace) -> None:
 def _scale(text: str) -> tuple[float, ...]:
     if text == "nominal":
         return NOMINAL_SCALE
+    if text == "fitted":
+        return FITTED_SCALE
     vals = tuple(float(v) for v in text.split(","))
     if len(vals) != 6 or not all(np.isfinite(vals)) or any(v <= 0 for v in vals):
-        raise ValueError(f"--action-scale must be 'nominal' or six positive numbers, got {text!r}")
+        raise ValueError(f"--action-scale must be 'fitted', 'nominal' or six positive numbers, got {text!r}")
     return vals
 
 
