@@ -153,15 +153,20 @@ def test_guide_info_is_frozen(scene):
     assert not any(isinstance(v, nudge.Guide) for v in vars(info).values())
 
 
-@pytest.mark.parametrize("kind, expected", [("joint_delta", 1), ("joint_pose", 1), ("eef_delta_base", 3)])
+@pytest.mark.parametrize("kind, expected", [("joint_delta", 1), ("joint_pose", 1), ("eef_delta_base", 3),
+                                            ("eef_pose", 3)])
 def test_host_syncs_per_guided_step(scene, kind, expected):
     """The design's syncs: one finiteness check of the chunk and q_t together at the
     boundary; for IK, one early-exit test per solver iteration and one repair test.
     Here the EEF chunk holds still, so IK converges at its seed (one loop test)."""
     robot, cost, q_t = scene
     decoder, A = _decoder_and_target(robot, kind, q_t)
-    if kind.startswith("eef"):
+    if kind.startswith("eef_delta"):
         A = torch.zeros_like(A)  # the targets are the current pose: IK converges at once
+    elif kind == "eef_pose":
+        A = decoder.normalizer.normalize(torch.cat([robot.ee_pose(q_t)[:, None, :3, 3].expand(B, H, 3),
+                                                    rotations.matrix_to_quaternion(robot.ee_pose(q_t)[:, None, :3, :3])
+                                                    .expand(B, H, 4)], -1))
     guide = nudge.Guide(cost, decoder, w=0.05)
     with torch.inference_mode():
         guide(A, q_t, 1, K)  # warm the constant caches
@@ -213,7 +218,7 @@ class MinimalDecoder:
         self.robot, self.action_dim = robot, robot.n_q
         self.checked = 0
 
-    def check(self, A, q_t):
+    def check(self, A, q_t, state=None):
         self.checked += 1
         return A, q_t
 
@@ -221,7 +226,7 @@ class MinimalDecoder:
         return A, None
 
     def __call__(self, A, q_t, state=None):
-        return self.decode_unchecked(*self.check(A, q_t), state)
+        return self.decode_unchecked(*self.check(A, q_t, state), state)
 
     def pullback(self, ctx, grad_q):
         return grad_q
@@ -281,3 +286,36 @@ def test_a_guide_pickles_for_worker_processes(scene, kind):
     out, info = guide(A, q_t, 1, K)
     copy_out, copy_info = pickle.loads(pickle.dumps(guide))(A, q_t, 1, K)
     assert info.active and torch.equal(out, copy_out)
+
+
+def test_a_bad_state_is_rejected_at_the_boundary(scene):
+    robot, cost, q_t = scene
+    decoder, A = _decoder_and_target(robot, "eef_delta_base", q_t)
+    guide = nudge.Guide(cost, decoder, w=0.05)
+    _, info = guide(A, q_t, 3, K)
+    bad = info.state.clone()
+    bad[0, 2, 3] = float("nan")
+    with pytest.raises(ValueError, match="state contains"):
+        guide(A, q_t, 2, K, state=bad)
+    with pytest.raises(ValueError, match="state must be the previous step's IK solution"):
+        guide(A, q_t, 2, K, state=info.state[:, :3])
+    with pytest.raises(ValueError, match="state must be the previous step's IK solution"):
+        guide(A, q_t, 2, K, state="warm")
+    with pytest.raises(ValueError, match="must match A0_hat"):
+        guide(A, q_t, 2, K, state=info.state.double())
+    joint, Aj = _decoder_and_target(robot, "joint_delta", q_t)
+    with pytest.raises(ValueError, match="keeps no warm start"):
+        nudge.Guide(cost, joint, w=0.05)(Aj, q_t, 2, K, state=info.state)
+
+
+def test_a_fresh_eef_guide_compiles_under_inference_mode(scene):
+    robot, cost, q_t = scene
+    decoder, A = _decoder_and_target(robot, "eef_delta_base", q_t)
+    guide = nudge.Guide(cost, decoder, w=0.05)
+    torch._dynamo.reset()
+    step = torch.compile(lambda a, q: guide(a, q, 1, K)[0], dynamic=False)
+    with torch.inference_mode():
+        eager = guide(A, q_t, 1, K)[0]
+        compiled = step(A, q_t)
+    torch.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-6)
+    assert not torch.equal(eager, A)

@@ -140,7 +140,8 @@ class Guide:
         clip: ``(low, high)`` bounds in normalized action coordinates applied after the
             nudge (as diffusers' ``clip_sample``), or None.
 
-    ``guide(A0_hat [..., H, d], q_t [..., n_q], step=k, num_steps=K) -> (A0_tilde, GuideInfo)``.
+    ``guide(A0_hat [..., H, d], q_t [..., n_q], step=k, num_steps=K, state=None) -> (A0_tilde, GuideInfo)``;
+    ``info.state`` is the decoder's warm start for the next step of the same sampling run.
     """
 
     def __init__(
@@ -222,7 +223,7 @@ class Guide:
         w = self.weight(step, num_steps)
         if w == 0.0:
             return A0_hat, GuideInfo(step, num_steps, 0.0, False, "weight 0", state=state)
-        A, q_t = self.decoder.check(A0_hat, q_t)
+        A, q_t = self.decoder.check(A0_hat, q_t, state)
         reason = ("empty world" if self.cost.world.is_empty
                   else "robot has no spheres" if self.cost.robot.n_spheres == 0
                   else "empty chunk" if A.shape[:-1].numel() == 0 else "")  # B = 0 or H = 0
@@ -261,7 +262,7 @@ class Guide:
     def gradient(self, A0_hat: torch.Tensor, q_t: torch.Tensor, state: Any = None
                  ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(C [...], dC/dA [..., H, d])`` at ``A0_hat`` (no step taken)."""
-        A, q_t = self.decoder.check(A0_hat, q_t)
+        A, q_t = self.decoder.check(A0_hat, q_t, state)
         q, ctx = self.decoder.decode_unchecked(A, q_t, state)
         value, grad_q = self.cost(q, q_t)
         return value, self.decoder.pullback(ctx, grad_q)
@@ -273,7 +274,7 @@ class Guide:
         ``C(A0_tilde)`` after a step, or in a trace. ``state`` seeds the decode as in
         :meth:`__call__`; nothing is kept.
         """
-        A, q_t = self.decoder.check(A, q_t)
+        A, q_t = self.decoder.check(A, q_t, state)
         with torch.inference_mode():
             q, _ = self.decoder.decode_unchecked(A, q_t, state)
             value, _ = self.cost.evaluate_unchecked(q, q_t)

@@ -827,7 +827,7 @@ def _publish_big_maps(addr: str, n: int, hz: float, seconds: float) -> None:  # 
 
 def test_snapshot_stays_within_its_timeout_while_large_maps_arrive():
     addr = f"tcp://127.0.0.1:{free_port()}"
-    proc = multiprocessing.get_context("spawn").Process(target=_publish_big_maps, args=(addr, 320, 4.0, 6.0),
+    proc = multiprocessing.get_context("spawn").Process(target=_publish_big_maps, args=(addr, 200, 10.0, 15.0),
                                                         daemon=True)
     proc.start()
     client = EsdfClient(addr, timeout_s=0.02, max_age_s=2.0)
@@ -848,7 +848,8 @@ def test_snapshot_stays_within_its_timeout_while_large_maps_arrive():
         idle.close()
         wait_for(client, lambda s: s.ok, timeout=15.0)
         worst, ok = loop(client, 2.0)
-        # 131 MB maps arrive ~4 times a second; the receiver thread never holds the GIL for long.
+        # 32 MB maps (200^3) arrive 10 times a second, the case that stalled the control loop for up to
+        # 57 ms before; the receiver thread never holds the GIL for long.
         assert ok > 0 and worst < max(0.07, base + 0.05), \
             f"snapshot() took up to {1e3 * worst:.0f} ms (idle baseline {1e3 * base:.0f} ms)"
     finally:

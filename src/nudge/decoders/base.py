@@ -64,8 +64,9 @@ class Decoder(Protocol):
     robot: Robot
     action_dim: int
 
-    def check(self, A: torch.Tensor, q_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Validate ``A [..., H, d]`` and ``q_t [..., n_q]``; raise ``ValueError`` naming the bad one."""
+    def check(self, A: torch.Tensor, q_t: torch.Tensor, state: Any = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Validate ``A [..., H, d]``, ``q_t [..., n_q]`` and a warm start ``state`` (when not
+        None); raise ``ValueError`` naming the bad one. Returns ``(A, q_t)``."""
         ...
 
     def decode_unchecked(self, A: torch.Tensor, q_t: torch.Tensor, state: Any = None) -> tuple[torch.Tensor, Any]:
@@ -138,12 +139,13 @@ class ActionDecoder:
 
     # ------------------------------------------------------------------ helpers
 
-    def check(self, A: object, q_t: object) -> tuple[torch.Tensor, torch.Tensor]:
-        """Validate ``A [..., H, d]`` and ``q_t [..., n_q]`` with matching batch dims.
+    def check(self, A: object, q_t: object, state: Any = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Validate ``A [..., H, d]`` and ``q_t [..., n_q]`` with matching batch dims, and ``state``.
 
         Both float32 or float64 (float16 / bfloat16 raise: cast the chunk), one device
         (checked before any value is read), one dtype, finite, and not so large that
-        their sum overflows: one host synchronisation in all.
+        their sum overflows; a warm start ``state`` as :meth:`check_state` says: one host
+        synchronisation in all.
         """
         d, n_q = self.action_dim, self.robot.n_q
         A = check_tensor(A, "A0_hat", last_dims=(None, d), expected=f"[..., H, {d}]", finite=False,
@@ -157,8 +159,17 @@ class ActionDecoder:
         if q_t.shape[:-1] != A.shape[:-2]:
             raise ValueError(f"q_t must have shape {tuple(A.shape[:-2]) + (n_q,)} to match the chunk "
                              f"{tuple(A.shape)} (one current joint vector per chunk), got {tuple(q_t.shape)}")
-        check_all_finite((A, "A0_hat"), (q_t, "q_t"))  # the one host sync of the boundary
+        check_all_finite((A, "A0_hat"), (q_t, "q_t"), *self.check_state(state, A))  # the boundary's one sync
         return A, q_t
+
+    def check_state(self, state: Any, A: torch.Tensor) -> list[tuple[torch.Tensor, str]]:
+        """Shape-check a warm start for chunk ``A``; returns the tensors whose values the
+        boundary's one finiteness test must cover. This decoder keeps no state: anything
+        but None raises (a state from another decoder is a bug, not a cold start)."""
+        if state is not None:
+            raise ValueError(f"{type(self).__name__} keeps no warm start, but a state was given "
+                             f"({type(state).__name__}); pass state=None")
+        return []
 
     def physical(self, A: torch.Tensor) -> torch.Tensor:
         """Normalized chunk ``[..., H, d]`` -> physical arm actions ``[..., H, k]``."""
@@ -169,7 +180,7 @@ class ActionDecoder:
     # ------------------------------------------------------------------ protocol
     def __call__(self, A: torch.Tensor, q_t: torch.Tensor, state: Any = None) -> tuple[torch.Tensor, Any]:
         """Checked decode: ``A [..., H, d]``, ``q_t [..., n_q]`` -> ``(q [..., H, n_q], ctx)``."""
-        A, q_t = self.check(A, q_t)
+        A, q_t = self.check(A, q_t, state)
         return self.decode_unchecked(A, q_t, state)
 
     def decode_unchecked(self, A: torch.Tensor, q_t: torch.Tensor, state: Any = None) -> tuple[torch.Tensor, Any]:

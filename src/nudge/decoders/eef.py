@@ -72,9 +72,10 @@ class _EEFDecoder(ActionDecoder):
 
     The state a decode takes and :meth:`next_state` returns is the previous decode's IK
     solution ``q [..., H, n_q]``: consecutive denoising steps change the chunk little,
-    so it seeds the next solve (``reuse_solution=True``, ``ik_mode="parallel"``). A state
-    of another shape, dtype or device than the chunk's is a cold start (seeded from
-    ``q_t``), as is ``state=None``. The decoder itself holds no state.
+    so it seeds the next solve (``reuse_solution=True``, ``ik_mode="parallel"``).
+    ``state=None`` is the cold start (seeded from ``q_t``). :meth:`check_state` rejects a
+    state of another shape, dtype or device than the chunk's, or with NaN/Inf (within the
+    boundary's one finiteness test). The decoder itself holds no state.
     """
 
     def __init__(self, robot, rotation: str = "axis_angle", ik: IKConfig | None = None,
@@ -92,16 +93,27 @@ class _EEFDecoder(ActionDecoder):
         self.reuse_solution = bool(reuse_solution)
         self._warm = self.reuse_solution and ik_mode == "parallel"
 
+    def check_state(self, state, A: torch.Tensor) -> list[tuple[torch.Tensor, str]]:
+        """A warm start must be ``[..., H, n_q]`` joints of the chunk's batch, dtype and
+        device (finite: checked with the chunk); ignored without warm starts."""
+        if state is None:
+            return []
+        want = tuple(A.shape[:-1]) + (self.robot.n_q,)
+        if not isinstance(state, torch.Tensor) or tuple(state.shape) != want:
+            got = tuple(state.shape) if isinstance(state, torch.Tensor) else type(state).__name__
+            raise ValueError(f"state must be the previous step's IK solution, a tensor of shape {want} "
+                             f"(the chunk's batch and H, n_q joints), got {got}; pass state=None for a cold start")
+        if state.dtype != A.dtype or state.device != A.device:
+            raise ValueError(f"state ({state.dtype}, {state.device}) must match A0_hat ({A.dtype}, {A.device})")
+        return [(state, "state")] if self._warm else []
+
     def next_state(self, ctx: EEFContext) -> torch.Tensor | None:
         """The IK solution of this decode, the seed of the next (None without warm starts)."""
         return ctx.q if self._warm else None
 
     def _solve(self, T: torch.Tensor, q_t: torch.Tensor, state: torch.Tensor | None) -> IKResult:
         """IK of ``T [..., H, 4, 4]`` from ``q_t``, seeded with ``state`` when it fits (class doc)."""
-        seed = None
-        if (self._warm and state is not None and state.shape[:-1] == T.shape[:-2]
-                and state.dtype == T.dtype and state.device == T.device):
-            seed = state
+        seed = state if self._warm else None  # checked by check_state at the boundary
         return solve_ik_sequence_unchecked(self.robot, T, q_t, self.ik, q_init=seed, mode=self.ik_mode)
 
     def _twist_grad(self, ctx: EEFContext, grad_q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -122,7 +134,7 @@ class EEFPose(_EEFDecoder):
         robot: the robot (its ``ee_link`` is the controlled frame).
         rotation: ``"axis_angle"``, ``"quaternion"`` (wxyz) or ``"rot6d"``.
         ik: :class:`~nudge.ik.IKConfig`; ``ik_mode``: ``"parallel"`` or ``"sequential"``.
-        reuse_solution: seed IK with the previous call's solution when shapes match.
+        reuse_solution: seed IK with the ``state`` passed in (the previous step's solution).
         Other keywords: see :class:`~nudge.decoders.base.ActionDecoder`.
     """
 
@@ -155,7 +167,7 @@ class EEFDelta(_EEFDecoder):
         super().__init__(robot, rotation, **kw)
 
     def _decode(self, a: torch.Tensor, q_t: torch.Tensor, state=None):
-        T_t = self.robot.ee_pose_unchecked(q_t)
+        T_t = self.robot.ee_pose_unchecked(q_t)  # [..., 4, 4]
         rot = a[..., 3:]
         dR = rotations.to_matrix_unchecked(self.rotation, rot)  # [..., H, 3, 3]
         R_t, p_t = T_t[..., :3, :3].unsqueeze(-3), T_t[..., :3, 3].unsqueeze(-2)

@@ -118,8 +118,7 @@ class GuidedScheduler:
 
     def set_timesteps(self, *args, **kwargs):
         """The wrapped scheduler's ``set_timesteps``; starts a new sampling run."""
-        self.infos.clear()  # in place: a holder of this run's list (an Attachment) keeps seeing it
-        self.__dict__.update(last_info=None, _state=None)
+        self.__dict__.update(infos=[], last_info=None, _state=None)  # a fresh list: earlier runs' stay as they were
         return self.inner.set_timesteps(*args, **kwargs)
 
     def step(self, model_output, timestep, sample, *args, **kwargs):

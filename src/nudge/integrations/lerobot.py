@@ -82,11 +82,17 @@ class Attachment:
         self.policy, self.guide, self.kind = policy, guide, kind
         self.q_from_state = q_from_state
         self.q_t: torch.Tensor | None = None
-        self.infos: list = []
+        self._infos: list = []  # the flow hook's run
         self._state = None  # the decoder's warm start within the current chunk's sampling run
         self._scheduler: GuidedScheduler | None = None
+        self._run: GuidedScheduler | None = None  # the diffusion hook's run
         self.attached = False
         self._saved: list[tuple[object, str, bool, object]] = []
+
+    @property
+    def infos(self) -> list:
+        """:class:`nudge.GuideInfo` of the guided steps of the latest chunk (its sampling run)."""
+        return self._run.infos if self._run is not None else self._infos
 
     def _patch(self, obj, name: str, value) -> None:
         """Set an instance attribute, remembering what was in the instance dict before."""
@@ -102,11 +108,10 @@ class Attachment:
             state = batch["observation.state"]
             q_t = self.q_from_state(state[:, -1] if state.ndim == 3 else state)
             # one sampling run per call: its q_t, its decoder warm start, its infos
-            self.q_t, self.infos, self._state = q_t, [], None
+            self.q_t, self._infos, self._state = q_t, [], None
             if self.kind == "diffusion":
-                scheduler = self._scheduler.with_q_t(q_t)
-                self.policy.diffusion.noise_scheduler = scheduler
-                self.infos = scheduler.infos
+                self._run = self._scheduler.with_q_t(q_t)
+                self.policy.diffusion.noise_scheduler = self._run
             return original(batch, *args, **kwargs)
 
         self._patch(self.policy, "predict_action_chunk", predict_action_chunk)
@@ -127,7 +132,7 @@ class Attachment:
             A0_hat = flow_clean_estimate(x_t, v, t_b)
             A0_tilde, info = self.guide(A0_hat, self.q_t.to(A0_hat.dtype), step=k, num_steps=K, state=self._state)
             self._state = info.state
-            self.infos.append(info)
+            self._infos.append(info)
             if A0_tilde is A0_hat:
                 return v
             return flow_velocity(x_t, A0_tilde, t_b)

@@ -67,6 +67,7 @@ class Robot:
         self.T_link_ee = _check_tool(T_link_ee)
         self.kinematics = Kinematics(tree, list(self.spheres))
         self._ee_index = tree.link_names.index(ee)
+        self._link_frames = tuple(int(f) for f in tree.link_frame)
         self._T_link_ee = None if self.T_link_ee is None else ConstCache(functools.partial(_cast, self.T_link_ee))
         self._ee = EndEffector(self) if int(tree.link_frame[self._ee_index]) >= 0 else None
 
@@ -148,7 +149,7 @@ class Robot:
 
     def _link_pose(self, q: torch.Tensor, li: int) -> torch.Tensor:
         T_frame_link = self.kinematics.consts(q.dtype, q.device).T_frame_link[li]
-        f = int(self.tree.link_frame[li])
+        f = self._link_frames[li]  # a Python int: nothing numpy is read under torch.compile
         if f < 0:
             return T_frame_link.expand(*q.shape[:-1], 4, 4)
         return self.kinematics.frame_poses(q)[..., f, :, :] @ T_frame_link

@@ -86,8 +86,9 @@ def apply_guide(guide, A0_hat: torch.Tensor, q_t: torch.Tensor | None, k: int, K
 
     ``state`` is the decoder's warm start, threaded through one sampling run (None at
     its start). The trace's clearance is an explicit, separate evaluation of
-    ``A0_tilde`` (:meth:`nudge.Guide.evaluate`) that reads nothing the run keeps, so a
-    traced run returns exactly what an untraced one does.
+    ``A0_tilde`` (:meth:`nudge.Guide.evaluate`, its decode seeded with the state the step
+    was given) that reads nothing the run keeps, so a traced run returns exactly what an
+    untraced one does.
     """
     if guide is None:
         A0_tilde, info = A0_hat, None
