@@ -164,7 +164,7 @@ class _LiberoDemos:
     @staticmethod
     def run(args: argparse.Namespace) -> int:
         from nudge.bench.libero import require_libero, task_index
-        from nudge.bench.libero.demos import digest, demo_path, generate
+        from nudge.bench.libero.demos import digest, demo_path, generate, plan
 
         check_positive("--workers", args.workers)
         check_positive("--variants", args.variants)
@@ -182,7 +182,11 @@ class _LiberoDemos:
             inits = _int_list(args.inits)
         except ValueError:
             raise ValueError(f"--inits must be integers or ranges like 10-49, got {args.inits!r}") from None
-        require_libero()
+        plan(tasks, inits, args.variants)  # refuses test init states before anything is built
+        try:
+            require_libero()
+        except ImportError as e:  # the missing extra: one line under the usage, not a traceback
+            raise ValueError(str(e)) from None
         summary = generate(args.out, tasks, inits, seed=args.seed, workers=args.workers, variants=args.variants,
                            progress=not args.no_progress)
         n_ok = n_fail = 0
