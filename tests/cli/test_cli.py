@@ -73,3 +73,19 @@ def test_module_entry_point_and_no_import_cycle():
     check = ("import sys, nudge.bench.sphere.run, nudge.bench.sphere.demo, nudge.bench.scenes; "
              "assert not [m for m in sys.modules if m.startswith('nudge.cli')], 'the benchmarks import the CLI'")
     subprocess.run([sys.executable, "-c", check], check=True)
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["bench", "sphere-demos", "--n", "2", "--out", "{tmp}/file/x.npz"], "File exists"),
+    (["bench", "sphere", "--quick", "--policy", "{tmp}/file", "--out", "{tmp}/o"], "is not a sphere-policy checkpoint"),
+    (["bench", "sphere-train", "--steps", "1", "--demos", "{tmp}/file", "--out", "{tmp}/p.safetensors"],
+     "is not a sphere-demos file"),
+])
+def test_bad_files_are_one_line_errors_not_tracebacks(argv, says, tmp_path, capsys):
+    (tmp_path / "file").write_text("not a checkpoint, not an npz, not a folder\n")
+    with pytest.raises(SystemExit) as exc:
+        main([a.replace("{tmp}", str(tmp_path)) for a in argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert says in err and "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith(f"nudge {argv[0]} {argv[1]}: error:")

@@ -58,7 +58,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         command_parser.error(f"unrecognized arguments: {' '.join(extra)} (see '{command_parser.prog} --help')")
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, OSError) as exc:  # bad values, missing / unwritable / unreadable files
         message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         command_parser.error(message)
     return 2  # not reached: error() exits

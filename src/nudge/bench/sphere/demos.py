@@ -66,9 +66,13 @@ class Demos:
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"{path} does not exist; generate it with `nudge bench sphere-demos --out {path}`")
-        with np.load(path) as z:
-            meta = json.loads(str(z["meta"]))
-            return cls(z["q"], z["offsets"], z["p_goal"], int(meta["seed"]), task_from_dict(meta["task"]))
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                return cls(z["q"], z["offsets"], z["p_goal"], int(meta["seed"]), task_from_dict(meta["task"]))
+        except (OSError, ValueError, KeyError, TypeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path} is not a sphere-demos file (an .npz written by `nudge bench sphere-demos`): "
+                             f"{type(exc).__name__}: {exc}") from exc
 
 
 def _task_dict(task: SphereTask) -> dict:

@@ -164,14 +164,19 @@ class SpherePolicy(nn.Module):
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"no policy checkpoint at {path}; train one with `nudge bench sphere-train`")
-        with safe_open(str(path), "pt") as f:
-            meta = f.metadata()
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-        net = ChunkDenoiser(**json.loads(meta["net"]))
+        try:
+            with safe_open(str(path), "pt") as f:
+                meta = f.metadata()
+                tensors = {k: f.get_tensor(k) for k in f.keys()}
+            net_cfg, task_cfg = json.loads(meta["net"]), json.loads(meta["task"])
+        except Exception as exc:  # safetensors' own error types, missing metadata, bad JSON
+            raise ValueError(f"{path} is not a sphere-policy checkpoint (a safetensors file written by "
+                             f"`nudge bench sphere-train`): {type(exc).__name__}: {exc}") from exc
+        net = ChunkDenoiser(**net_cfg)
         net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
         net.eval()
         robot = robot if robot is not None else nudge.load_robot("panda")
-        pol = cls(robot, net, tensors["action_min"], tensors["action_max"], task_from_dict(json.loads(meta["task"])))
+        pol = cls(robot, net, tensors["action_min"], tensors["action_max"], task_from_dict(task_cfg))
         pol.info = json.loads(meta.get("extra", "{}"))
         return pol.eval()
 
