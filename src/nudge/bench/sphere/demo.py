@@ -75,5 +75,5 @@ def run(args: argparse.Namespace) -> int:
         paths_figure(record, tcp, contact, episodes, task, args.out / "demo_paths.png", k=3)
         denoising_figure(policy, episodes, record, args.out / "demo_denoising.png", rho=args.rho, q_vanilla=qs["Vanilla"])
         print(f"wrote {args.out / 'demo_paths.png'} and {args.out / 'demo_denoising.png'}", file=sys.stderr)
-    print(f"done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    print(f"done in {time.perf_counter() - t0:.1f} s (episodes, table and figures, after loading)", file=sys.stderr)
     return 0
