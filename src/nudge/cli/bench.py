@@ -238,6 +238,8 @@ class _LiberoTrain:
         p.add_argument("--hidden", type=int, default=256, help="hidden width of the denoiser (default 256)")
         p.add_argument("--depth", type=int, default=4, help="residual blocks of the denoiser (default 4)")
         p.add_argument("--lr", type=float, default=3e-4, help="peak learning rate (default 3e-4)")
+        p.add_argument("--inits", default=None,
+                       help="train on the demos of these init states only, e.g. 10-24 (default: every demo found)")
         p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
         p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -252,11 +254,19 @@ class _LiberoTrain:
             check_positive("--" + name, getattr(args, name))
         if not (math.isfinite(args.lr) and args.lr > 0):
             raise ValueError(f"--lr must be > 0, got {args.lr!r}")
-        episodes = load_demos(args.demos)
+        inits = None
+        if args.inits is not None:
+            try:
+                inits = _int_list(args.inits)
+            except ValueError:
+                raise ValueError(f"--inits must be integers or ranges like 10-24, got {args.inits!r}") from None
+        episodes = load_demos(args.demos, inits)
+        if not episodes:
+            raise ValueError(f"no demonstrations in {args.demos}" + (f" for init states {args.inits}" if inits else ""))
         files = sorted(Path(args.demos).glob("*.hdf5")) if Path(args.demos).is_dir() else [Path(args.demos)]
         cfg = TrainConfig(steps=args.steps, batch=args.batch, hidden=args.hidden, depth=args.depth, lr=args.lr,
                           seed=args.seed, threads=args.threads)
-        prov = {"data": {"files": f"{len(files)} files under {args.demos}", "sha256": data_digest(args.demos)}}
+        prov = {"data": {"files": f"{len(files)} files under {args.demos}", "sha256": data_digest(episodes)}}
         policy = train(episodes, args.out, cfg, progress=not args.no_progress, provenance=prov)
         command = "nudge bench libero-train " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else "nudge bench libero-train"
         readme = write_readme(args.out, policy.info, command)

@@ -117,10 +117,11 @@ def test_training_lowers_the_loss_and_round_trips_safetensors(tmp_path):
     noise = torch.randn(2, HORIZON, ACTION_DIM, generator=torch.Generator().manual_seed(3))
     assert torch.equal(back.sample(s, noise=noise), pol.sample(s, noise=noise))
     assert back.info["steps_done"] == TINY["steps"] and back.info["num_demos"] == 6
-    from nudge.bench.libero.train import write_readme
+    from nudge.bench.libero.train import data_digest, write_readme
 
     readme = write_readme(out, back.info, "nudge bench libero-train --steps 150")
     assert "--steps 150" in readme.read_text()
+    assert data_digest(_episodes()) == data_digest(_episodes()) != data_digest(_episodes(seed=1))
 
 
 def test_training_is_seeded(tmp_path):
@@ -162,7 +163,9 @@ def test_hdf5_reader(tmp_path):
     arrays = {"actions": rng.uniform(-1, 1, size=(T, 7)), "states": np.zeros((T, 110)), "robot_states": np.zeros((T, 9)),
               "rewards": np.zeros(T, np.uint8), "dones": np.zeros(T, np.uint8), "obs": obs}
     write_episode(demo_path(tmp_path, 2), "demo_12", arrays, {"nudge_init_index": 12}, {"tag": "test"})
-    (ep,) = load_demos(tmp_path)
+    write_episode(demo_path(tmp_path, 2), "demo_13", arrays, {"nudge_init_index": 13}, {"tag": "test"})
+    assert [e.init for e in load_demos(tmp_path)] == [12, 13]
+    (ep,) = load_demos(tmp_path, inits=[12])
     assert ep.task == 2 and ep.init == 12
     np.testing.assert_allclose(ep.actions, arrays["actions"].astype(np.float32))
     raw = {"robot0_eef_pos": obs["ee_pos"], "robot0_eef_quat": q, "robot0_gripper_qpos": obs["gripper_states"],

@@ -116,8 +116,9 @@ def train(episodes: Sequence[DemoEpisode], out: str | Path, cfg: TrainConfig = T
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
     tasks = sorted({int(e.task) for e in episodes})
+    per_task = {str(t): _ranges(e.init for e in episodes if e.task == t) for t in tasks}
     info = {"config": asdict(cfg), "num_demos": len(episodes), "num_states": int(len(states)), "tasks": tasks,
-            "inits": sorted({int(e.init) for e in episodes}), **(provenance or {})}
+            "inits": sorted({int(e.init) for e in episodes}), "inits_per_task": per_task, **(provenance or {})}
     log_path = out.with_suffix(".log.jsonl")
     log = open(log_path, "w")
     log.write(json.dumps({"info": info}) + "\n")
@@ -196,7 +197,8 @@ def write_readme(out: str | Path, info: dict, command: str) -> Path:
         "obstacle-free demonstrations (`nudge.bench.libero.policy`, `nudge.bench.libero.train`).", "",
         f"- Command: `{command}`",
         f"- Data: {data.get('files', '?')} ({info.get('num_demos')} demonstrations, {info.get('num_states')} states; "
-        f"tasks {info.get('tasks')}, init states {_ranges(info.get('inits', []))}; sha256 {data.get('sha256', '?')})",
+        f"tasks {info.get('tasks')}, init states {_ranges(info.get('inits', []))}; sha256 {data.get('sha256', '?')}, "
+        f"of the demonstrations used)",
         f"- Steps: {info.get('steps_done')} (batch {cfg.get('batch')}, lr {cfg.get('lr')}, hidden {cfg.get('hidden')}, "
         f"depth {cfg.get('depth')}, EMA {cfg.get('ema')}, seed {cfg.get('seed')}, {cfg.get('threads')} threads)",
         f"- Final loss (smoothed): {info.get('final_loss', float('nan')):.4f}",
@@ -232,13 +234,14 @@ def _files(path: str | Path) -> list[Path]:
     return files
 
 
-def data_digest(path: str | Path) -> str:
-    """sha256 over the demonstration files (in name order)."""
+def data_digest(episodes: Sequence[DemoEpisode]) -> str:
+    """sha256 of the training data itself (every episode's task, init, states and actions,
+    in order): the same for the same demonstrations, whatever else their folder holds."""
     h = hashlib.sha256()
-    for f in _files(path):
-        with open(f, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                h.update(block)
+    for e in episodes:
+        h.update(f"{e.task},{e.init},{len(e.actions)};".encode())
+        h.update(np.ascontiguousarray(e.states, dtype=np.float32).tobytes())
+        h.update(np.ascontiguousarray(e.actions, dtype=np.float32).tobytes())
     return h.hexdigest()
 
 
@@ -252,9 +255,10 @@ def episode_from_demo(demo: dict, task: int) -> DemoEpisode:
                        np.asarray(demo["actions"], dtype=np.float32))
 
 
-def load_demos(path: str | Path) -> list[DemoEpisode]:
-    """Every demonstration of the HDF5 file(s) at ``path`` (a file or a folder of the
-    ``<task name>_demo.hdf5`` files ``nudge bench libero-demos`` writes, :mod:`.demos`)."""
+def load_demos(path: str | Path, inits: Sequence[int] | None = None) -> list[DemoEpisode]:
+    """The demonstrations of the HDF5 file(s) at ``path`` (a file or a folder of the
+    ``<task name>_demo.hdf5`` files ``nudge bench libero-demos`` writes, :mod:`.demos`);
+    with ``inits``, only those of these init states (a fixed subset of a larger folder)."""
     import h5py
 
     from .demos import read_demo
@@ -267,5 +271,6 @@ def load_demos(path: str | Path) -> list[DemoEpisode]:
             raise ValueError(f"{f.name} is not a LIBERO-Object demo file (<task name>_demo.hdf5 of {', '.join(TASKS)})")
         with h5py.File(f, "r") as h:
             keys = sorted((k for k in h["data"] if k.startswith("demo_")), key=lambda k: int(k.split("_")[1]))
-        out.extend(episode_from_demo(read_demo(f, k), TASKS.index(name)) for k in keys)
+        eps = (episode_from_demo(read_demo(f, k), TASKS.index(name)) for k in keys)
+        out.extend(e for e in eps if inits is None or e.init in set(inits))
     return out
