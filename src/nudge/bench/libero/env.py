@@ -149,6 +149,12 @@ class LiberoTask:
         if obstacles is None:
             obstacles = self.draw_obstacles(n_obstacles, seed, i)
         self.set_obstacles(obstacles)
+        # No dependence on the episode this process ran before: clear MuJoCo's solver warm
+        # start, and set robosuite's gripper command (it integrates the gripper action,
+        # +-0.01 per step, and reset() keeps it) back to its value in a fresh env.
+        self.data.qacc_warmstart[:] = 0.0
+        gripper = self.env.env.robots[0].gripper
+        gripper.current_action = np.zeros_like(np.asarray(gripper.current_action, dtype=np.float64))
         self.init_index = i
         self.monitor.clear()
         return obs

@@ -400,16 +400,11 @@ def plan_yaw(task, expert: "ScriptedExpert") -> tuple[float, float]:
 
 
 def reset_episode(task, init_index: int) -> dict:
-    """``task.reset(init_index)`` with no obstacles, the solver's warm start cleared and
-    robosuite's gripper command set back to its value in a fresh env (it integrates the
-    gripper action, +-0.01 per step, and ``reset()`` keeps it), so an episode does not
-    depend on the one the same process ran before. The caller
-    then steps :data:`SETTLE_STEPS` no-op actions (:data:`NOOP`), as LIBERO's evaluations do."""
-    obs = task.reset(init_index, n_obstacles=0)
-    task.data.qacc_warmstart[:] = 0.0
-    gripper = task.env.env.robots[0].gripper
-    gripper.current_action = np.zeros_like(np.asarray(gripper.current_action, dtype=np.float64))
-    return obs
+    """``task.reset(init_index)`` with no obstacles (which also clears what an earlier
+    episode of the same process left: the solver's warm start, robosuite's integrated
+    gripper command). The caller then steps :data:`SETTLE_STEPS` no-op actions
+    (:data:`NOOP`), as LIBERO's evaluations do."""
+    return task.reset(init_index, n_obstacles=0)
 
 
 def run_expert(task, init_index: int, seed: int = 0, variant: int = 0, max_steps: int = MAX_STEPS,
