@@ -288,7 +288,7 @@ def run(args: argparse.Namespace) -> int:
     if args.quick:
         print(QUICK_NOTE, file=sys.stderr)
         tasks, inits, conds, methods = [0], [0, 1], ["one"], list(METHODS)
-        calib_inits, calib_max = [10], 60
+        calib_inits, calib_max = [10], 200
     else:
         tasks, inits = _ints(args.tasks), _ints(args.inits)
         conds, methods = args.conditions.split(","), args.methods.split(",")
@@ -306,7 +306,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     pool = _pool(min(args.workers, len(tasks)))
     try:
-        kappa_source = "given"
+        kappa_source = "given" if "nudge" in methods else "not used"
         if "nudge" in methods and args.kappa is None:
             kpath = out / "kappa.json"
             if kpath.exists():
