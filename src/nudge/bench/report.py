@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["machine_info", "markdown_table"]
+__all__ = ["machine_info", "markdown_table", "plot_loss", "require_safetensors"]
 
 
 def machine_info() -> dict:
@@ -45,3 +45,35 @@ def markdown_table(rows: list[dict], cols: list[tuple[str, str]], floats: str = 
     sep = "|" + "|".join("---" for _ in cols) + "|"
     body = ["| " + " | ".join(fmt(r.get(k)) for _, k in cols) + " |" for r in rows]
     return "\n".join([head, sep, *body])
+
+
+def plot_loss(log_path: str | Path, png: str | Path, ylabel: str, title: str) -> None:
+    """Loss curve (log scale) of a training log: JSON lines with ``step`` and ``loss``."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in open(log_path) if '"step"' in line]
+    if not rows:
+        return
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([r["step"] for r in rows], [r["loss"] for r in rows])
+    ax.set_yscale("log")
+    ax.set_xlabel("training step")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
+def require_safetensors() -> None:
+    """Policy checkpoints are safetensors files: a one-line ImportError saying how to get it."""
+    try:
+        import safetensors.torch  # noqa: F401
+    except ImportError as e:  # pragma: no cover - exercised only without the extra
+        raise ImportError('policy checkpoints need safetensors: pip install "nudge-robotics[benchmarks]"') from e

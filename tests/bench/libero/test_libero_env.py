@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("libero")
+pytest.importorskip("libero.libero")
 mujoco = pytest.importorskip("mujoco")
 import torch  # noqa: E402
 

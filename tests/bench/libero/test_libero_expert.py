@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("libero")
+pytest.importorskip("libero.libero")
 h5py = pytest.importorskip("h5py")
 import torch  # noqa: E402
 

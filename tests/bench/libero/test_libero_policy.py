@@ -175,7 +175,7 @@ def test_hdf5_reader(tmp_path):
 
 def test_quick_smoke(tmp_path):
     """``nudge bench libero --quick`` end to end (needs the libero extra and the shipped policy)."""
-    pytest.importorskip("libero")
+    pytest.importorskip("libero.libero")
     from nudge.bench.libero.policy import pretrained_path
 
     if not pretrained_path().exists():

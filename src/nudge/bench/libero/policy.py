@@ -45,6 +45,7 @@ from torch import nn
 from nudge.decoders import EEFDelta, Normalizer
 from nudge.samplers import flow_sample
 
+from ..report import require_safetensors
 from ..sphere.policy import ChunkDenoiser
 
 __all__ = ["LiberoPolicy", "state_vector", "STATE_DIM", "HORIZON", "ACTION_DIM", "NUM_STEPS", "NOMINAL_SCALE", "FITTED_SCALE",
@@ -198,7 +199,7 @@ class LiberoPolicy(nn.Module):
     # ------------------------------------------------------------------ checkpoint
     def save(self, path: str | Path, extra: dict | None = None) -> None:
         """safetensors: the denoiser's weights, the four stats, the config and ``extra`` as metadata."""
-        _safetensors()
+        require_safetensors()
         from safetensors.torch import save_file
 
         tensors = {f"net.{k}": v.contiguous() for k, v in self.net.state_dict().items()}
@@ -211,7 +212,7 @@ class LiberoPolicy(nn.Module):
 
     @classmethod
     def load(cls, path: str | Path) -> "LiberoPolicy":
-        _safetensors()
+        require_safetensors()
         from safetensors import safe_open
 
         path = Path(path)
@@ -225,13 +226,6 @@ class LiberoPolicy(nn.Module):
         pol = cls(net, tensors["action_min"], tensors["action_max"], tensors["state_mean"], tensors["state_std"])
         pol.info = json.loads(meta.get("extra", "{}"))
         return pol.eval()
-
-
-def _safetensors():
-    try:
-        import safetensors.torch  # noqa: F401
-    except ImportError as e:  # pragma: no cover - exercised only without the extra
-        raise ImportError('policy checkpoints need safetensors: pip install "nudge-robotics[benchmarks]"') from e
 
 
 def pretrained_path() -> Path:

@@ -31,11 +31,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..report import machine_info
+from ..report import machine_info, plot_loss
 from ..sphere.policy import ChunkDenoiser
 from .policy import ACTION_DIM, HORIZON, STATE_DIM, LiberoPolicy, action_stats, state_stats, state_vector
 
-__all__ = ["TrainConfig", "DemoEpisode", "build_dataset", "load_demos", "episode_from_demo", "train", "plot_loss", "write_readme"]
+__all__ = ["TrainConfig", "DemoEpisode", "build_dataset", "load_demos", "episode_from_demo", "train", "write_readme"]
 
 
 @dataclass
@@ -152,7 +152,8 @@ def train(episodes: Sequence[DemoEpisode], out: str | Path, cfg: TrainConfig = T
             info.update(steps_done=step + 1, train_time_s=round(time.time() - t0, 1), final_loss=run)
             _snapshot(policy, ema).save(out, extra=info)
     log.close()
-    plot_loss(log_path, out.with_suffix(".loss.png"))
+    plot_loss(log_path, out.with_suffix(".loss.png"), "flow-matching MSE (smoothed)",
+              "LIBERO-Object policy: flow-matching training loss")
     policy.net.load_state_dict(ema.state_dict())
     policy.info = info
     return policy.eval()
@@ -160,28 +161,6 @@ def train(episodes: Sequence[DemoEpisode], out: str | Path, cfg: TrainConfig = T
 
 def _snapshot(policy: LiberoPolicy, ema: ChunkDenoiser) -> LiberoPolicy:
     return LiberoPolicy(ema, policy.action_min, policy.action_max, policy.state_mean, policy.state_std)
-
-
-def plot_loss(log_path: str | Path, png: str | Path) -> None:
-    """Loss curve (log scale) from a training log."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = [json.loads(line) for line in open(log_path) if '"step"' in line]
-    if not rows:
-        return
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot([r["step"] for r in rows], [r["loss"] for r in rows])
-    ax.set_yscale("log")
-    ax.set_xlabel("training step")
-    ax.set_ylabel("flow-matching MSE (smoothed)")
-    ax.set_title("LIBERO-Object policy: flow-matching training loss")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
 
 
 def write_readme(out: str | Path, info: dict, command: str) -> Path:

@@ -29,6 +29,7 @@ from torch import nn
 from nudge.decoders import JointDelta, Normalizer
 from nudge.samplers import DiffusionSchedule, ddim_sample
 
+from ..report import require_safetensors
 from .demos import _task_dict, task_from_dict
 from .task import SphereTask
 
@@ -144,7 +145,7 @@ class SpherePolicy(nn.Module):
 
     # -- checkpoint ----------------------------------------------------------------------
     def save(self, path: str | Path, extra: dict | None = None) -> None:
-        _safetensors()
+        require_safetensors()
         from safetensors.torch import save_file
 
         tensors = {f"net.{k}": v.contiguous() for k, v in self.net.state_dict().items()}
@@ -156,7 +157,7 @@ class SpherePolicy(nn.Module):
 
     @classmethod
     def load(cls, path: str | Path, robot=None) -> "SpherePolicy":
-        _safetensors()
+        require_safetensors()
         from safetensors import safe_open
 
         import nudge
@@ -179,13 +180,6 @@ class SpherePolicy(nn.Module):
         pol = cls(robot, net, tensors["action_min"], tensors["action_max"], task_from_dict(task_cfg))
         pol.info = json.loads(meta.get("extra", "{}"))
         return pol.eval()
-
-
-def _safetensors():
-    try:
-        import safetensors.torch  # noqa: F401
-    except ImportError as e:  # pragma: no cover - exercised only without the extra
-        raise ImportError('policy checkpoints need safetensors: pip install "nudge-robotics[benchmarks]"') from e
 
 
 def pretrained_path() -> Path:

@@ -32,6 +32,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from ..report import plot_loss
 from .demos import Demos
 from .policy import ChunkDenoiser, SpherePolicy
 
@@ -157,7 +158,8 @@ def train(robot, demos: Demos, out: str | Path, cfg: TrainConfig = TrainConfig()
         if (step + 1) % cfg.save_every == 0 or step + 1 == cfg.steps:
             _save(policy, ema, out, dict(info, steps_done=step + 1, train_time_s=time.time() - t0))
     log.close()
-    plot_loss(log_path, out.with_suffix(".loss.png"))
+    plot_loss(log_path, out.with_suffix(".loss.png"), "epsilon MSE (smoothed)",
+              "Sphere-manifold policy: DDPM training loss")
     policy.net.load_state_dict(ema.state_dict())
     return policy.eval()
 
@@ -165,25 +167,3 @@ def train(robot, demos: Demos, out: str | Path, cfg: TrainConfig = TrainConfig()
 def _save(policy: SpherePolicy, ema: ChunkDenoiser, out: Path, info: dict) -> None:
     snap = SpherePolicy(policy.robot, ema, policy.action_min, policy.action_max, policy.task)
     snap.save(out, extra=info)
-
-
-def plot_loss(log_path: str | Path, png: str | Path) -> None:
-    """Loss curve (log scale) from a training log."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = [json.loads(line) for line in open(log_path) if '"step"' in line]
-    if not rows:
-        return
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot([r["step"] for r in rows], [r["loss"] for r in rows])
-    ax.set_yscale("log")
-    ax.set_xlabel("training step")
-    ax.set_ylabel("epsilon MSE (smoothed)")
-    ax.set_title("Sphere-manifold policy: DDPM training loss")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
