@@ -98,6 +98,47 @@ def esdf_check(task, inits=range(5), seed: int = 0) -> dict[str, float]:
     return out
 
 
+def sphere_check(task, inits=range(3), seed: int = 0, band: float = 0.10) -> dict[str, float]:
+    """The ESDF at the robot's sphere centres against the exact distance to the obstacle
+    sphere, at every replan of the shipped policy's unguided rollouts with one obstacle:
+    centres within ``band`` of the obstacle's surface, and nearer to it (by 2 cm) than to
+    anything else the camera sees (there the map's value is the obstacle's)."""
+    from nudge.world import depth_to_points
+
+    from .policy import load_pretrained
+    from .rollout import Unguided, run_episode
+
+    policy = load_pretrained()
+    errs, n_replans = [], [0]
+
+    def on_replan(task, state, chunk):
+        n_replans[0] += 1
+        view = task.render()
+        esdf = task.esdf(view, frame="world")
+        T = torch.as_tensor(task.T_world_base)
+        c_base = task.robot.sphere_centers(torch.as_tensor(task.q, dtype=torch.float64))
+        c = (c_base @ T[:3, :3].T + T[:3, 3]).numpy()
+        s = task.obstacles[0]
+        exact = np.linalg.norm(c - np.asarray(s.center), axis=1) - s.radius
+        pts = depth_to_points(view.frame()).double().numpy()
+        other = pts[np.abs(np.linalg.norm(pts - np.asarray(s.center), axis=1) - s.radius) > 0.01]
+        near = np.array([np.linalg.norm(other - p, axis=1).min() for p in c]) if len(other) else np.full(len(c), np.inf)
+        keep = (exact < band) & (near > exact + 0.02)
+        if keep.any():
+            errs.append(esdf.distance(torch.from_numpy(c[keep]))[0].numpy() - exact[keep])
+
+    for i in inits:
+        run_episode(task, Unguided(policy), policy, int(i), "one", seed=seed, on_replan=on_replan)
+    e = np.concatenate(errs) if errs else np.zeros(0)
+    if not len(e):
+        return {"sphere centres compared": 0.0, "replans": float(n_replans[0])}
+    return {"sphere centres compared": float(len(e)), "replans": float(n_replans[0]),
+            "median |err| (mm)": 1e3 * float(np.median(np.abs(e))),
+            "p95 |err| (mm)": 1e3 * float(np.percentile(np.abs(e), 95)),
+            "mean signed err (mm)": 1e3 * float(np.mean(e)),
+            "optimistic by > 2 cm (%)": 100 * float(np.mean(e > 0.02))}
+
+
 def figures(task, out_dir: str, init: int = 0, seed: int = 0) -> list[str]:
     import os
 
@@ -164,6 +205,8 @@ def main(argv=None) -> None:
         print(f"fk    {k}: max position error {1e3 * v:.3f} mm")
     for k, v in esdf_check(task).items():
         print(f"esdf  {k}: {v:.1f}")
+    for k, v in sphere_check(task).items():
+        print(f"spheres along rollouts  {k}: {v:.1f}")
     if args.figures:
         print("figures:", figures(task, args.figures))
     task.close()
