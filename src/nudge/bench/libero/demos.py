@@ -190,10 +190,7 @@ def write_episode(path: str | Path, key: str, arrays: dict, attrs: dict, file_at
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with h5py.File(path, "a") as f:
-        data = f.require_group("data")
-        for k, v in file_attrs.items():
-            if k not in data.attrs:
-                data.attrs[k] = v
+        data = _data_group(f, file_attrs)
         if key in data:
             del data[key]
         g = data.create_group(key)
@@ -208,6 +205,15 @@ def write_episode(path: str | Path, key: str, arrays: dict, attrs: dict, file_at
         keys = [k for k in data if k.startswith("demo_")]
         data.attrs["num_demos"] = len(keys)
         data.attrs["total"] = int(sum(data[k].attrs["num_samples"] for k in keys))
+
+
+def _data_group(f, file_attrs: dict):
+    """The file's ``data`` group, with ``file_attrs`` set where the file does not have them yet."""
+    data = f.require_group("data")
+    for k, v in file_attrs.items():
+        if k not in data.attrs:
+            data.attrs[k] = v
+    return data
 
 
 def _failed(path: Path) -> dict:
@@ -226,10 +232,7 @@ def _mark_failed(path: Path, key: str, info: dict, file_attrs: dict) -> None:
 
     path.parent.mkdir(parents=True, exist_ok=True)
     with h5py.File(path, "a") as f:
-        data = f.require_group("data")
-        for k, v in file_attrs.items():
-            if k not in data.attrs:
-                data.attrs[k] = v
+        data = _data_group(f, file_attrs)
         failed = json.loads(data.attrs["nudge_failed"]) if "nudge_failed" in data.attrs else {}
         failed[key] = info
         data.attrs["nudge_failed"] = json.dumps(dict(sorted(failed.items())))

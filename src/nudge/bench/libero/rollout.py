@@ -165,7 +165,6 @@ def run_episode(task, planner: Planner, policy: LiberoPolicy, init: int, conditi
     from .expert import NOOP, SETTLE_STEPS
 
     obs = task.reset(init, n_obstacles=condition, seed=seed)
-    task.data.qacc_warmstart[:] = 0.0  # no dependence on the episode this process ran before
     for _ in range(SETTLE_STEPS):  # the items settle first, as in the demonstrations (not counted)
         obs, _, _, _ = task.step(np.asarray(NOOP))
     gen = torch.Generator().manual_seed(noise_seed(noise_seed_, task.index, init))
