@@ -1,7 +1,8 @@
 """NUDGE inside LeRobot policies, attached and detached without forking them.
 
-Install with the extra ``nudge-robotics[lerobot]`` (LeRobot 0.4.x). Two hooks, both on
-the policy *instance* (the classes are never modified):
+Install with the extra ``nudge-robotics[lerobot]`` (LeRobot 0.4.x, Python 3.10-3.11) or
+``nudge-robotics[lerobot07]`` (LeRobot 0.7.x, Python >= 3.12); the same hooks serve both.
+Two hooks, both on the policy *instance* (the classes are never modified):
 
 - **DiffusionPolicy** (DDIM or DDPM): ``policy.diffusion.noise_scheduler`` is wrapped in
   :class:`nudge.integrations.diffusers.GuidedScheduler`, whose ``step`` nudges the clean
@@ -10,16 +11,31 @@ the policy *instance* (the classes are never modified):
   ``A0_hat = x_t - t v``): ``policy.model.denoise_step`` is wrapped so the velocity it
   returns re-encodes the nudged estimate, ``v' = (x_t - A0_tilde) / t``; LeRobot's own
   Euler step ``x_t + dt v'`` then lands on ``(t'/t) x_t + ((t - t')/t) A0_tilde``.
+  ``timestep`` is ``[B]``, or ``[B, H]`` where LeRobot 0.7 clamps a clean action prefix
+  (PI05's trained real-time chunking: prefix positions sit at ``t = 0``, keep LeRobot's
+  velocity and are reset to the prefix after the step). With real-time chunking in guided
+  mode (``rtc_config.enabled``) LeRobot's ``RTCProcessor`` wraps ``denoise_step``: it sees
+  the nudged velocity and then pulls the chunk's prefix toward the previous chunk's
+  leftover actions, so the actions already committed stay consistent.
+  The step count is ``config.num_inference_steps`` (PI0, PI05) or ``config.num_steps``
+  (SmolVLA).
 
-``q_t`` comes from the policy's observation: ``policy.predict_action_chunk`` is wrapped
-to read ``batch["observation.state"]`` (latest observation step), unnormalize it with
-the state statistics, and pick the joint dims. LeRobot 0.4 normalizes outside the
-policy (processors), so the policy sees normalized states and emits normalized
-actions: build the guide's decoder with :func:`action_normalizer` and pass
+``q_t`` comes from the policy's observation: ``policy.predict_action_chunk`` (SmolVLA:
+``policy._get_action_chunk``, which its ``select_action`` calls directly) is wrapped to
+read ``batch["observation.state"]`` (latest observation step), unnormalize it with the
+state statistics, and pick the joint dims. LeRobot 0.4 and 0.7 normalize outside the
+policy (processors), so the policy sees normalized states and emits normalized actions: build the guide's decoder with :func:`action_normalizer` and pass
 :func:`state_normalizer` here, both from the same ``dataset_stats``.
+
+A world with a ``refresh()`` method (:class:`nudge.world.LiveWorld` over the ESDF
+service) is refreshed once per chunk, at the start of its sampling run, so every guided
+step of one chunk sees one consistent map.
 
 Everything runs inside ``torch.inference_mode()`` (LeRobot's eval loop). Detached, or
 with a guide that is off, the policy computes exactly what it computes bare.
+
+For ``lerobot-eval`` without writing Python, see :mod:`nudge.integrations.lerobot_plugin`
+(``--policy.type=nudge``).
 """
 
 from __future__ import annotations
@@ -78,9 +94,12 @@ class Attachment:
         infos: :class:`nudge.GuideInfo` of the guided steps of the latest chunk.
     """
 
-    def __init__(self, policy, guide, kind: str, q_from_state: Callable[[torch.Tensor], torch.Tensor]):
+    def __init__(self, policy, guide, kind: str, q_from_state: Callable[[torch.Tensor], torch.Tensor],
+                 refresh_world: bool = True):
         self.policy, self.guide, self.kind = policy, guide, kind
         self.q_from_state = q_from_state
+        self.refresh_world = refresh_world
+        self.chunks = 0  # sampling runs (predict_action_chunk calls) since attaching
         self.q_t: torch.Tensor | None = None
         self._infos: list = []  # the flow hook's run
         self._state = None  # the decoder's warm start within the current chunk's sampling run
@@ -102,40 +121,63 @@ class Attachment:
 
     # ------------------------------------------------------------------ hooks
     def _wrap_predict(self):
-        original = self.policy.predict_action_chunk
+        # SmolVLA's select_action skips predict_action_chunk and calls _get_action_chunk
+        # (LeRobot 0.4 and 0.7): hook the innermost entry so both call paths are one run each
+        name = "_get_action_chunk" if callable(getattr(self.policy, "_get_action_chunk", None)) \
+            else "predict_action_chunk"
+        original = getattr(self.policy, name)
 
         def predict_action_chunk(batch, *args, **kwargs):
+            if "observation.state" not in batch:
+                raise ValueError(f"NUDGE reads the robot's joints from batch['observation.state'], but the "
+                                 f"policy's batch has only {sorted(batch)}: give the policy a state input")
             state = batch["observation.state"]
             q_t = self.q_from_state(state[:, -1] if state.ndim == 3 else state)
+            refresh = getattr(self.guide.cost.world, "refresh", None)
+            if self.refresh_world and callable(refresh):
+                refresh()  # pin the newest live map for this chunk's whole sampling run
             # one sampling run per call: its q_t, its decoder warm start, its infos
             self.q_t, self._infos, self._state = q_t, [], None
+            self.chunks += 1
             if self.kind == "diffusion":
                 self._run = self._scheduler.with_q_t(q_t)
                 self.policy.diffusion.noise_scheduler = self._run
             return original(batch, *args, **kwargs)
 
-        self._patch(self.policy, "predict_action_chunk", predict_action_chunk)
+        self._patch(self.policy, name, predict_action_chunk)
 
     def _wrap_denoise_step(self):
         model = self.policy.model
         original = model.denoise_step
-        K = int(self.policy.config.num_inference_steps)
+        K = _flow_num_steps(self.policy.config)
 
         def denoise_step(*args, **kwargs):
             v = original(*args, **kwargs)
-            x_t, t = kwargs["x_t"], kwargs["timestep"]
-            t0 = float(t.reshape(-1)[0])
-            k = step_index_of_flow_time(t0, K)
-            if self.q_t is None or t0 <= 0 or not 1 <= k <= K:
+            if self.q_t is None:
                 return v
-            t_b = t.reshape(-1, 1, 1).to(v.dtype)
+            if "x_t" not in kwargs or "timestep" not in kwargs:
+                raise ValueError("NUDGE expects LeRobot to call model.denoise_step(..., x_t=..., timestep=...) by "
+                                 f"keyword (LeRobot 0.4 and 0.7 do); got keywords {sorted(kwargs)}")
+            x_t, t = kwargs["x_t"], kwargs["timestep"]
+            if t.ndim == 2:  # [B, H]: a clamped clean prefix sits at t = 0 (LeRobot 0.7 hard prefix)
+                t_b = t.to(v.dtype).unsqueeze(-1)
+                t0 = float(t.amax())
+            else:
+                t_b = t.reshape(-1, 1, 1).to(v.dtype)
+                t0 = float(t.reshape(-1)[0])
+            k = step_index_of_flow_time(t0, K)
+            if t0 <= 0 or not 1 <= k <= K:
+                return v
             A0_hat = flow_clean_estimate(x_t, v, t_b)
             A0_tilde, info = self.guide(A0_hat, self.q_t.to(A0_hat.dtype), step=k, num_steps=K, state=self._state)
             self._state = info.state
             self._infos.append(info)
             if A0_tilde is A0_hat:
                 return v
-            return flow_velocity(x_t, A0_tilde, t_b)
+            v_new = flow_velocity(x_t, A0_tilde, t_b)
+            if t.ndim == 2:  # the prefix keeps LeRobot's velocity (no division by t = 0)
+                v_new = torch.where(t_b > 0, v_new, v)
+            return v_new
 
         self._patch(model, "denoise_step", denoise_step)
 
@@ -170,6 +212,16 @@ class Attachment:
         self.detach()
 
 
+def _flow_num_steps(config) -> int:
+    """``K`` of a flow policy's Euler loop: ``num_inference_steps`` (PI0, PI05) or ``num_steps`` (SmolVLA)."""
+    for name in ("num_inference_steps", "num_steps"):
+        value = getattr(config, name, None)
+        if value is not None:
+            return int(value)
+    raise ValueError(f"{type(config).__name__} has neither num_inference_steps nor num_steps: NUDGE needs the "
+                     f"number of Euler steps K of the policy's flow-matching loop")
+
+
 def _kind_of(policy) -> str:
     if hasattr(policy, "diffusion") and hasattr(policy.diffusion, "noise_scheduler"):
         return "diffusion"
@@ -181,7 +233,8 @@ def _kind_of(policy) -> str:
 
 def attach(policy, guide, *, state_norm: Normalizer | None = None,
            joint_dims: Sequence[int] | None = None,
-           q_from_state: Callable[[torch.Tensor], torch.Tensor] | None = None) -> Attachment:
+           q_from_state: Callable[[torch.Tensor], torch.Tensor] | None = None,
+           refresh_world: bool = True) -> Attachment:
     """Attach ``guide`` to a LeRobot ``policy``; returns an :class:`Attachment` (also a context manager).
 
     Args:
@@ -190,6 +243,8 @@ def attach(policy, guide, *, state_norm: Normalizer | None = None,
         state_norm: normalizer of ``observation.state`` (:func:`state_normalizer`); identity if None.
         joint_dims: indices of the robot's joints in the state vector (default: the first ``n_q``).
         q_from_state: or a function ``state [B, state_dim] (normalized) -> q_t [B, n_q]``.
+        refresh_world: call the world's ``refresh()`` (a :class:`nudge.world.LiveWorld`) once per
+            chunk; False where the caller pins the map itself.
 
     Raises:
         ValueError: an unsupported policy, or one that is already attached.
@@ -207,4 +262,4 @@ def attach(policy, guide, *, state_norm: Normalizer | None = None,
         raw = state if state_norm is None else state_norm.unnormalize(state[..., : state_norm.dim])
         return raw[..., dims]
 
-    return Attachment(policy, guide, kind, q_from_state or default_q)._attach()
+    return Attachment(policy, guide, kind, q_from_state or default_q, refresh_world)._attach()
