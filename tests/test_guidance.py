@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import statistics
+
 import pytest
 import torch
 
@@ -154,8 +156,14 @@ def test_calibrate_kappa_is_the_median_nonzero_linf_norm(setup, tmp_path):
     cal = nudge.calibrate_kappa(cost, dec, A, q_t, meta={"seed": 0})
     _, grad = nudge.Guide(cost, dec, w=1.0).gradient(A, q_t)
     norms = grad.reshape(4, -1).abs().amax(-1)
-    assert cal.kappa == pytest.approx(float(norms[norms > 0].median()))
+    assert cal.kappa == pytest.approx(statistics.median(norms[norms > 0].tolist()), rel=1e-12)
     assert cal.n_chunks == 4 and cal.n_nonzero == int((norms > 0).sum())
+    # an even count: the mean of the two middle values, not torch.median's lower one
+    hit = torch.nonzero(norms > 0).flatten()[:2]
+    assert len(hit) == 2 and float(norms[hit[0]]) != float(norms[hit[1]])
+    two = nudge.calibrate_kappa(cost, dec, A[hit], q_t[hit])
+    assert two.kappa == pytest.approx(float(norms[hit].mean()), rel=1e-12) and two.n_nonzero == 2
+    assert two.kappa != pytest.approx(float(norms[hit].median()), rel=1e-9)
     cal.save(tmp_path / "kappa.json")
     assert nudge.KappaCalibration.load(tmp_path / "kappa.json") == cal
     free = nudge.CollisionCost(cost.robot, Box(center=(5.0, 5.0, 5.0), half_extents=(0.1, 0.1, 0.1)))

@@ -12,9 +12,11 @@ Quick start::
 
 from nudge import decoders, ik, rotations, samplers, world
 from nudge.cost import CollisionCost, CostDiagnostics
+from nudge.gauss_newton import GaussNewtonStep
 from nudge.guidance import Guide, GuideInfo, KappaCalibration, calibrate_kappa, rho_to_w, w_to_rho
 from nudge.robot.model import Robot, builtin_robots, load_robot
 from nudge.robot.spheres import Payload, CollisionSphere
+from nudge.verifier import NudgeVerifier, Verdict
 
 __version__ = "0.1.0"
 
@@ -26,6 +28,9 @@ __all__ = [
     "rotations",
     "Guide",
     "GuideInfo",
+    "GaussNewtonStep",
+    "NudgeVerifier",
+    "Verdict",
     "KappaCalibration",
     "calibrate_kappa",
     "rho_to_w",

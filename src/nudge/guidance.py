@@ -13,6 +13,12 @@ Weights: give ``w`` directly, or ``rho`` in ``[0, 1)`` with the gradient scale `
 
     rho_k = w_k kappa / (1 + w_k kappa)   <=>   w_k = rho_k / (kappa (1 - rho_k))
 
+Step rules: the paper's update above is the default (``step=None``). ``step=``
+:class:`~nudge.gauss_newton.GaussNewtonStep` sets the step length per chunk from the hinge
+residuals instead (a Polyak / Gauss-Newton step, ``s = min(w_k, gain 2C / ||dC/dA||^2,
+trust region)``, optionally iterated on the last step; derivation in
+:mod:`nudge.gauss_newton`). ``w``/``rho`` keep their meaning as the largest weight.
+
 Schedules say at which steps the guide acts: ``"all"``, ``("last", n)`` (only
 ``k <= n``; the real-robot setting guides the last 2 of 10), or one weight per step in
 sampling order (first entry for ``k = K``).
@@ -39,6 +45,7 @@ import torch
 from ._checks import check_weight, is_compiling
 from .cost import CollisionCost
 from .decoders.base import Decoder
+from .gauss_newton import GaussNewtonStep
 
 __all__ = ["Guide", "GuideInfo", "ChunkEvaluation", "KappaCalibration", "calibrate_kappa", "rho_to_w", "w_to_rho"]
 
@@ -88,6 +95,10 @@ class GuideInfo:
         state: the decoder's warm start after this step (an IK solution for the EEF
             decoders, None for joint decoders): pass it as ``state=`` to the next step's
             call. Inactive steps hand back the state they were given.
+        step_size: ``[...]`` the per-chunk step length ``s`` of a
+            :class:`~nudge.gauss_newton.GaussNewtonStep` guide, summed over its
+            iterations (``A0_tilde = A0_hat - s dC/dA`` for one iteration); None for the
+            paper's step (its length is ``weight`` for every chunk) and when inactive.
     """
 
     step: int
@@ -98,6 +109,7 @@ class GuideInfo:
     cost_before: torch.Tensor | None = None
     grad: torch.Tensor | None = field(default=None, repr=False)
     state: Any = field(default=None, repr=False)
+    step_size: torch.Tensor | None = field(default=None, repr=False)
 
     @property
     def grad_norm_inf(self) -> torch.Tensor | None:
@@ -139,6 +151,19 @@ class Guide:
             is itself the schedule.
         clip: ``(low, high)`` bounds in normalized action coordinates applied after the
             nudge (as diffusers' ``clip_sample``), or None.
+        step: the step rule: None (default) for the paper's ``A0_hat - w_k dC/dA``, or a
+            :class:`~nudge.gauss_newton.GaussNewtonStep` for the per-chunk residual-based
+            step (``w_k`` is then its cap).
+
+    What ``rho`` means: ``w_k kappa = rho_k / (1 - rho_k)`` is the l_inf length, in the
+    decoder's *input* units, of the paper's step for a chunk whose gradient has the
+    calibration's median size ``kappa``. With normalized actions (``[-1, 1]``) ``rho =
+    0.15`` moves such a chunk by 0.18 of an action's range. With raw actions (a decoder
+    without a normalizer, radians for joint deltas) the same ``rho`` moves it by 0.18
+    *rad* per action: ``kappa`` is measured by :func:`calibrate_kappa` in the same raw
+    units, so ``w`` is consistent, but a move of 0.18 rad can cross between modes of
+    the policy where 0.18 normalized units could not. Keep ``rho`` small with raw actions
+    or bound the move explicitly (``GaussNewtonStep.trust_region``, in the same units).
 
     ``guide(A0_hat [..., H, d], q_t [..., n_q], step=k, num_steps=K, state=None) -> (A0_tilde, GuideInfo)``;
     ``info.state`` is the decoder's warm start for the next step of the same sampling run.
@@ -154,6 +179,7 @@ class Guide:
         kappa: "float | KappaCalibration | None" = None,
         schedule: str | tuple = "all",
         clip: tuple[float, float] | None = None,
+        step: GaussNewtonStep | None = None,
     ):
         if (w is None) == (rho is None):
             raise ValueError("give exactly one of w (raw weight) or rho (normalized weight, with kappa)")
@@ -187,6 +213,9 @@ class Guide:
         if clip is not None and not (len(clip) == 2 and clip[0] < clip[1]):
             raise ValueError(f"clip must be (low, high) with low < high, got {clip!r}")
         self.clip = clip
+        if step is not None and not isinstance(step, GaussNewtonStep):
+            raise ValueError(f"step must be None (the paper's update) or a nudge.GaussNewtonStep(...), got {step!r}")
+        self.step = step
 
     # ------------------------------------------------------------------ weights
     def weight(self, step: int, num_steps: int) -> float:
@@ -229,6 +258,8 @@ class Guide:
                   else "empty chunk" if A.shape[:-1].numel() == 0 else "")  # B = 0 or H = 0
         if reason:
             return A0_hat, GuideInfo(step, num_steps, 0.0, False, reason, state=state)
+        if self.step is not None:
+            return self._call_gauss_newton(A, q_t, w, step, num_steps, state)
         if is_compiling() or torch.is_inference_mode_enabled():
             value, grad_A, A0_tilde, state = self._step(A, q_t, w, state)
         else:  # no autograd bookkeeping on the hot path; hand back ordinary tensors
@@ -237,6 +268,39 @@ class Guide:
             value, grad_A, A0_tilde = value.clone(), grad_A.clone(), A0_tilde.clone()
             state = state.clone() if isinstance(state, torch.Tensor) else state
         return A0_tilde, GuideInfo(step, num_steps, w, True, "", value, grad_A, state)
+
+    def _call_gauss_newton(self, A, q_t, w, step, num_steps, state):
+        """:meth:`__call__` with the :class:`GaussNewtonStep` rule, on checked inputs."""
+        n = self.step.iterations(step)
+        if is_compiling() or torch.is_inference_mode_enabled():
+            out = self._gauss_newton(A, q_t, w, n, state)
+        else:
+            with torch.inference_mode():
+                out = self._gauss_newton(A, q_t, w, n, state)
+            out = tuple(x.clone() if isinstance(x, torch.Tensor) else x for x in out)
+        value, grad_A, A0_tilde, state, s_total = out
+        return A0_tilde, GuideInfo(step, num_steps, w, True, "", value, grad_A, state, s_total)
+
+    def _gauss_newton(self, A: torch.Tensor, q_t: torch.Tensor, w: float, iters: int, state: Any):
+        """``(C, dC/dA at A, A0_tilde, next state, total step length [...])``, ``iters`` iterations."""
+        dec, rule = self.decoder, self.step
+        A_i, moved, s_total = A, None, None
+        for it in range(iters):
+            q, ctx = dec.decode_unchecked(A_i, q_t, state)
+            value_i, grad_q = self.cost.evaluate_unchecked(q, q_t)
+            grad_i = dec.pullback(ctx, grad_q)
+            state = dec.next_state(ctx)
+            s = rule.step_size(value_i, grad_i, w, moved)
+            if it == 0:
+                value, grad_A = value_i, grad_i
+            A_i = A_i - s[..., None, None] * grad_i
+            if iters > 1:
+                move = s * grad_i.flatten(-2).abs().amax(-1)  # this iteration's l_inf move
+                moved = move if moved is None else moved + move
+            s_total = s if s_total is None else s_total + s
+        if self.clip is not None:
+            A_i = A_i.clamp(self.clip[0], self.clip[1])
+        return value, grad_A, A_i, state, s_total
 
     def step_direction(self, grad_A: torch.Tensor) -> torch.Tensor:
         """The direction a guided step moves against: ``A0_tilde = A0_hat - w_k d``.
@@ -285,7 +349,8 @@ class Guide:
 
     def __repr__(self) -> str:
         what = f"rho={self.rho!r}, kappa={self.kappa!r}" if self.rho is not None else f"w={self.weights!r}"
-        return f"Guide({what}, schedule={self.schedule!r}, decoder={self.decoder!r}, cost={self.cost!r})"
+        rule = "" if self.step is None else f", step={self.step!r}"
+        return f"Guide({what}, schedule={self.schedule!r}{rule}, decoder={self.decoder!r}, cost={self.cost!r})"
 
 
 # ---------------------------------------------------------------------- kappa
@@ -294,7 +359,8 @@ class KappaCalibration:
     """The gradient scale ``kappa`` and how it was measured.
 
     Attributes:
-        kappa: median non-zero ``l_inf`` norm of ``dC/dA`` (normalized action units per cost unit).
+        kappa: median non-zero ``l_inf`` norm of ``dC/dA`` (the decoder's input units per cost
+            unit: normalized units for a normalized policy, raw ones otherwise).
         n_chunks: chunks evaluated; ``n_nonzero``: chunks with a non-zero gradient.
         d_safe: the cost's margin; ``meta``: free-form provenance (robot, decoder, scenes, seed).
     """
@@ -326,6 +392,17 @@ def calibrate_kappa(
 ) -> KappaCalibration:
     """Median non-zero ``l_inf`` norm of ``dC/dA`` over chunks and scenes (SPEC section 3).
 
+    The median is the conventional one: the middle value of the sorted non-zero norms,
+    the mean of the two middle values when their number is even (``torch.median`` would
+    return the lower of the two).
+
+    Units: ``kappa`` is in the decoder's input units per unit cost, whatever they are.
+    For a policy with normalized actions (a decoder with a normalizer) that is normalized
+    units; for raw actions (radians for joint deltas, metres for EEF deltas) it is raw
+    units, and nothing is rescaled: ``rho`` then bounds a typical step in radians (or
+    metres), see :class:`Guide`. Calibrate on the same decoder the guide uses, so that
+    ``kappa`` and the guide's gradient are in the same units.
+
     Args:
         cost: one cost or several (one per calibration scene, same robot).
         decoder: the policy's decoder.
@@ -348,5 +425,7 @@ def calibrate_kappa(
     if nz.numel() == 0:
         raise ValueError(f"no calibration chunk has a non-zero collision gradient ({allv.numel()} evaluated); "
                          f"kappa needs chunks that come within d_safe of an obstacle")
-    return KappaCalibration(float(nz.double().median()), int(allv.numel()), int(nz.numel()),
+    v, n = nz.double().sort().values, nz.numel()
+    median = 0.5 * (float(v[(n - 1) // 2]) + float(v[n // 2]))  # the middle one, or the mean of the two
+    return KappaCalibration(median, int(allv.numel()), int(n),
                             costs[0].d_safe, dict(meta or {}))

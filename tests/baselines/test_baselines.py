@@ -142,3 +142,84 @@ def test_safety_filter_verifies_the_clipped_chunk(robot):
     beyond[..., 6] = torch.linspace(0.78, 4.0, 16, dtype=torch.float64)   # joint 7 past its limit (2.9)
     out, ok = filt.filter(beyond, Q0[None], executed=0)
     assert bool(ok.all()) and float(out[..., 6].max()) == pytest.approx(float(robot.upper_limits[6]))
+
+
+# ---- the execution model, per-step checks, the prefix fallback, the relative margin, checkers
+def test_execute_deltas_clips_each_step_and_then_the_limits(robot):
+    from nudge.baselines import execute_deltas
+
+    lo, hi = robot.lower_limits, robot.upper_limits
+    d = torch.zeros(1, 4, 7, dtype=torch.float64)
+    d[..., 0] = torch.tensor([0.1, 0.5, -0.5, 0.0], dtype=torch.float64)
+    m = torch.full((7,), 0.2, dtype=torch.float64)
+    q = execute_deltas(Q0[None], d, lo, hi, m)
+    torch.testing.assert_close(q[0, :, 0] - Q0[0], torch.tensor([0.1, 0.3, 0.1, 0.1], dtype=torch.float64))
+    assert torch.equal(execute_deltas(Q0[None], d, lo, hi), Q0 + torch.cumsum(d, 1))  # no limit: the plan itself
+    far = torch.full((1, 3, 7), 5.0, dtype=torch.float64)
+    assert torch.equal(execute_deltas(Q0[None], far, lo, hi)[0, -1], hi)
+
+
+def test_safety_filter_verifies_and_returns_the_velocity_limited_path(robot):
+    filt = SafetyFilter(robot, BOX, margin=0.01, max_step=0.05)
+    jump = Q0 + torch.zeros(1, 16, 7, dtype=torch.float64)
+    jump[..., 6] += 0.4                                               # one 0.4 rad wrist jump, far from the box
+    out, ok = filt.filter(jump, Q0[None], executed=0)
+    assert bool(ok.all())
+    # the commanded deltas are 0.4, then 0: the first step is clipped to 0.05 and not made up later
+    torch.testing.assert_close(out[0, :, 6] - Q0[6], torch.full((16,), 0.05, dtype=torch.float64))
+    with pytest.raises(ValueError, match="max_step"):
+        SafetyFilter(robot, BOX, max_step=0.0)
+
+
+def test_prefix_fallback_runs_the_verified_steps_then_holds(robot):
+    q_hit, _ = _sweep(1)
+    step_ok = SafetyFilter(robot, BOX, margin=0.01).step_safe(q_hit, Q0[None])[0]
+    n_ok = int(torch.cumprod(step_ok.long(), 0).sum())
+    assert 0 < n_ok < 16, "the sweep must enter the box part-way"
+    out, ok = SafetyFilter(robot, BOX, margin=0.01, fallback="prefix").filter(q_hit, Q0[None], executed=0)
+    assert not bool(ok.any())
+    assert torch.equal(out[0, :n_ok], q_hit[0, :n_ok]) and torch.equal(out[0, n_ok:], q_hit[0, n_ok - 1].expand(16 - n_ok, 7))
+    backup, _ = SafetyFilter(robot, BOX, margin=0.01).filter(q_hit, Q0[None], executed=0)
+    assert torch.equal(backup[0], Q0.expand(16, 7))                  # the RAIL-style default holds still
+    with pytest.raises(ValueError, match="fallback"):
+        SafetyFilter(robot, BOX, fallback="stop")
+
+
+def test_relative_margin_lets_a_robot_inside_the_margin_move_but_not_closer(robot):
+    cost = nudge.CollisionCost(robot, BOX, d_safe=0.0)
+    q_hit, _ = _sweep(1)
+    clearance = cost.diagnostics(q_hit).min_clearance[0]
+    i = int(torch.nonzero((clearance > 0.002) & (clearance < 0.01))[0])   # a pose inside the 1 cm margin, not touching
+    q_now = q_hit[:, i]
+    away = q_now[:, None] + torch.zeros(1, 16, 7, dtype=torch.float64)
+    away[..., 0] -= torch.linspace(0.0, 0.3, 16, dtype=torch.float64)     # back out the way it came
+    closer = q_hit[:, i:i + 1].expand(1, 16, 7).clone()
+    closer[..., 0] += torch.linspace(0.0, 0.2, 16, dtype=torch.float64)   # on into the box
+    absolute, relative = SafetyFilter(robot, BOX, margin=0.01), SafetyFilter(robot, BOX, margin=0.01, relative=True)
+    assert not bool(absolute.is_safe(away, q_now).any())                  # frozen: even backing out fails
+    assert bool(relative.is_safe(away, q_now).all())
+    assert not bool(relative.is_safe(closer, q_now).any())
+    with pytest.raises(ValueError, match="relative"):
+        SafetyFilter(robot, checker=lambda q, q0: torch.ones(q.shape[0], dtype=torch.bool), relative=True)
+
+
+def test_any_checker_can_verify(robot):
+    calls = []
+
+    def no_joint7_over(q_path, q_t):  # a stand-in ground truth: joint 7 must stay below 1.0 rad
+        calls.append(q_path.shape)
+        return (q_path[..., 6] < 1.0).all(-1)
+
+    filt = SafetyFilter(robot, checker=no_joint7_over)
+    ok_chunk = Q0 + torch.zeros(2, 16, 7, dtype=torch.float64)
+    ok_chunk[1, :, 6] = torch.linspace(0.8, 1.4, 16, dtype=torch.float64)
+    out, safe = filt.filter(ok_chunk, Q0.expand(2, 7), executed=0)
+    assert safe.tolist() == [True, False] and calls and torch.equal(out[1], Q0.expand(16, 7))
+    per_step = SafetyFilter(robot, checker=lambda q, q0: q[..., 6] < 1.0, fallback="prefix")
+    out, safe = per_step.filter(ok_chunk, Q0.expand(2, 7), executed=0)
+    n_ok = int((ok_chunk[1, :, 6] < 1.0).sum())
+    assert torch.equal(out[1, :n_ok], ok_chunk[1, :n_ok])
+    with pytest.raises(ValueError, match="exactly one"):
+        SafetyFilter(robot)
+    with pytest.raises(ValueError, match="bool tensor"):
+        SafetyFilter(robot, checker=lambda q, q0: torch.ones(3)).is_safe(ok_chunk, Q0.expand(2, 7))

@@ -16,6 +16,6 @@ authors' code; they are named "-style" for that reason.
 
 from .omniguide import ProbeGuide, omniguide_style, probe_robot
 from .post_projection import PostProjection
-from .rail import SafetyFilter
+from .rail import Backup, SafetyFilter, execute_deltas
 
-__all__ = ["PostProjection", "ProbeGuide", "omniguide_style", "probe_robot", "SafetyFilter"]
+__all__ = ["PostProjection", "ProbeGuide", "omniguide_style", "probe_robot", "SafetyFilter", "Backup", "execute_deltas"]
