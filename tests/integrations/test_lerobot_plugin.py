@@ -21,10 +21,10 @@ import pytest
 import torch
 
 lerobot = pytest.importorskip("lerobot")
-try:
-    from lerobot.utils.import_utils import register_third_party_plugins
-except ImportError:
-    pytest.skip("this LeRobot has no third-party plugin discovery (needs LeRobot >= 0.5)", allow_module_level=True)
+if tuple(int(p) for p in lerobot.__version__.split(".")[:2]) < (0, 7):
+    pytest.skip(f"the nudge policy type is for LeRobot 0.7 (its plugin and processor factories); this is "
+                f"LeRobot {lerobot.__version__}: run scripts/test_lerobot07.sh", allow_module_level=True)
+from lerobot.utils.import_utils import register_third_party_plugins  # noqa: E402
 
 import nudge  # noqa: E402
 from nudge.integrations.lerobot_plugin.build import ChunkLog, load_world  # noqa: E402

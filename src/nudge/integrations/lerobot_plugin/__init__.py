@@ -15,7 +15,7 @@ Installed with ``pip install nudge-robotics[lerobot07] ./plugins/lerobot_policy_
 naming this package on the command line: ``--policy.discover_packages_path=
 nudge.integrations.lerobot_plugin``. Then::
 
-    lerobot-eval --env.type=... --eval.n_episodes=10 \\
+    lerobot-eval --env.type=<your env> --eval.n_episodes=10 \\
         --policy.type=nudge --policy.base_path=outputs/train/.../pretrained_model \\
         --policy.robot=panda --policy.spheres=arm_hand \\
         --policy.world=scene.yaml --policy.w=0.05 --policy.schedule=last:2
@@ -26,6 +26,13 @@ or ``--policy.esdf=tcp://HOST:PORT`` (the live ESDF service, ``nudge serve-esdf`
 Every field is documented on :class:`~nudge.integrations.lerobot_plugin.configuration_nudge.NudgeConfig`.
 """
 
-from .configuration_nudge import NudgeConfig
+import lerobot as _lerobot
+
+if tuple(int(p) for p in _lerobot.__version__.split(".")[:2] if p.isdigit()) < (0, 7):
+    raise ImportError(f"the nudge policy type needs LeRobot 0.7 (pip install nudge-robotics[lerobot07], Python "
+                      f">= 3.12); this is LeRobot {_lerobot.__version__}: with it, use "
+                      f"nudge.integrations.lerobot.attach from Python")
+
+from .configuration_nudge import NudgeConfig  # noqa: E402
 
 __all__ = ["NudgeConfig"]
