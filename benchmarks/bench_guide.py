@@ -8,6 +8,11 @@ library does not provide). The compiled column is for joint deltas only: the IK 
 stays eager (compiling it was only 1.5x faster, docs/ik.md). One CPU thread, best-of-3 median
 over repeats.
 
+The Gauss-Newton step (``nudge.GaussNewtonStep``) on the same joint-delta chunks: one
+iteration (every step but the last), and two iterations (the last step, ``k = 1``, with
+``iters=2``); the "vs the paper's step" column divides by the paper's step on the same
+chunks, timed in rounds interleaved with it (best round of three each).
+
     python benchmarks/bench_guide.py            # full grid, writes benchmarks/results/
     python benchmarks/bench_guide.py --quick    # CI smoke run, prints only
 """
@@ -30,6 +35,12 @@ def joint_delta_case(robot, cost, B, H, gen):
     q_t = READY + 0.3 * torch.randn(B, 7, generator=gen)
     A = 0.02 * torch.randn(B, H, 7, generator=gen)
     return guide, A, q_t
+
+
+def gauss_newton_case(robot, cost, B, H, gen, iters=1):
+    """The joint-delta case with the Gauss-Newton step rule (``iters`` iterations at ``k = 1``)."""
+    guide, A, q_t = joint_delta_case(robot, cost, B, H, gen)
+    return nudge.Guide(cost, guide.decoder, w=1e-2, step=nudge.GaussNewtonStep(iters=iters)), A, q_t
 
 
 def eef_delta_case(robot, cost, B, H, gen, reuse=True):
@@ -68,7 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     batches = [1] if args.quick else [1, 8, 64]
     repeats = 20 if args.quick else args.repeats
     gen = torch.Generator().manual_seed(0)
-    cases = {"joint delta": joint_delta_case}
+    cases = {"joint delta": joint_delta_case,
+             "joint delta, Gauss-Newton step": gauss_newton_case,
+             "joint delta, Gauss-Newton step, 2 iterations (k = 1)": lambda *a: gauss_newton_case(*a, iters=2)}
     try:
         from nudge.decoders import eef  # noqa: F401
 
@@ -79,12 +92,13 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for name, make in cases.items():
         for B in batches:
+            gen.manual_seed(B)  # the same chunks for every step rule at this B
             guide, A, q_t = make(robot, cost, B, H, gen)
             state = guide(A, q_t, 1, 10)[1].state  # the warm start a sampler hands the next step (None: cold)
             step = lambda: guide(A, q_t, 1, 10, state=state)  # noqa: E731
             t_eager = time_call(step, repeats)
             t_comp = None
-            if not args.no_compile and name == "joint delta":  # the IK loop stays eager (docs/ik.md)
+            if not args.no_compile and name.startswith("joint delta"):  # the IK loop stays eager (docs/ik.md)
                 torch._dynamo.reset()  # a fresh compile per configuration (dynamo caches per code object)
                 compiled = torch.compile(lambda a, q: guide(a, q, 1, 10)[0], dynamic=False)
                 with torch.inference_mode():  # as guidance runs inside a policy
@@ -98,14 +112,23 @@ def main(argv: list[str] | None = None) -> int:
                     raise SystemExit(f"B={B}: guide and baseline disagree by {float((ours - ref).abs().max()):.3g}")
                 t_base = time_call(lambda: baseline_step(baseline, guide, A, q_t), max(repeats // 4, 10))
                 speedup = t_base / t_eager
+            vs_paper = None
+            if name.startswith("joint delta, Gauss-Newton"):  # the paper's step on the same chunks, interleaved
+                paper = nudge.Guide(cost, guide.decoder, w=guide.weights)
+                paper_step = lambda: paper(A, q_t, 1, 10)  # noqa: E731
+                ours, theirs = [], []
+                for _ in range(3):
+                    ours.append(time_call(step, repeats, rounds=1))
+                    theirs.append(time_call(paper_step, repeats, rounds=1))
+                vs_paper = min(ours) / min(theirs)
             rows.append(dict(decoder=name, H=H, B=B, eager_ms=t_eager, compiled_ms=t_comp,
-                             pk_autograd_ms=t_base, speedup_eager=speedup))
+                             pk_autograd_ms=t_base, speedup_eager=speedup, vs_paper_step=vs_paper))
             print(f"{name:44s} H={H} B={B:3d}  eager {t_eager:7.3f} ms  compiled "
                   f"{'-' if t_comp is None else f'{t_comp:7.3f}'}  baseline "
                   f"{'-' if t_base is None else f'{t_base:7.3f}'}", flush=True)
     cols = [("decoder", "decoder"), ("H", "H"), ("B", "B"), ("guide step eager (ms)", "eager_ms"),
             ("compiled, inference_mode (ms)", "compiled_ms"), ("pytorch_kinematics + autograd (ms)", "pk_autograd_ms"),
-            ("speed-up (eager)", "speedup_eager")]
+            ("speed-up (eager)", "speedup_eager"), ("vs the paper's step (eager)", "vs_paper_step")]
     table = markdown_table(rows, cols)
     print("\n" + table)
     if not args.quick:

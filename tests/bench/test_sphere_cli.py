@@ -9,7 +9,7 @@ from nudge.cli import main
 pytest.importorskip("pybullet")
 pytest.importorskip("matplotlib")
 
-METHODS = ["Vanilla", "Post-Projection", "OmniGuide-style", "RAIL-style",
+METHODS = ["Vanilla", "Post-Projection", "OmniGuide-style", "RAIL-style", "RAIL-style, relative margin",
            "NUDGE rho=0.01", "NUDGE rho=0.04", "NUDGE rho=0.07"]
 
 
@@ -17,7 +17,13 @@ def test_quick_benchmark_writes_everything_and_reproduces(tmp_path, capsys):
     assert main(["bench", "sphere", "--quick", "--out", str(tmp_path / "a")]) == 0
     rec = json.loads((tmp_path / "a" / "sphere.json").read_text())
     names = list(rec["methods"])
-    assert names[:7] == METHODS and names[7] == f"NUDGE rho={rec['rho_selection']['chosen']:g} (chosen on calibration)"
+    assert names[:8] == METHODS and names[8] == f"NUDGE rho={rec['rho_selection']['chosen']:g} (chosen on calibration)"
+    gn = rec["gauss_newton_selection"]
+    assert len(gn["candidates"]) == 5 and set(gn["chosen"]) == {"gain", "iters", "rho"}
+    assert names[9].startswith("NUDGE GN (gain ") and names[10] == names[9] + " + verifier" and len(names) == 11
+    assert rec["velocity_limit"]["control_period_s"] == 0.1
+    assert rec["velocity_limit"]["max_joint_step_rad"] == pytest.approx([0.2175] * 4 + [0.261] * 3)
+    assert rec["methods"][names[10]]["summary"]["coll_ep"] == 0.0
     assert set(rec["rho_selection"]["success_by_rho"]) == {"0.005", "0.01", "0.02", "0.04", "0.07", "0.1", "0.15",
                                                           "0.2", "0.3", "0.5"}
     assert rec["seeds"] == {"episodes": 1, "calibration": 2, "noise": 0} and rec["kappa"] > 0

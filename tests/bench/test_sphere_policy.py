@@ -1,9 +1,11 @@
 """The sphere policy: training (tiny quick mode), checkpoints, guided sampling, rollouts, metrics,
 and the shipped checkpoint's acceptance numbers (SPEC section 7, issue acceptance)."""
 
+import dataclasses
 import json
 
 import pytest
+
 import torch
 
 import nudge
@@ -169,6 +171,15 @@ def test_rollout_clips_to_joint_limits(robot):
     res = rollout(Push(), ep, TASK, robot, progress=False)
     assert torch.equal(res.q[:, -1], robot.upper_limits.float().expand(2, 7))
     assert res.chunks.shape == (9, 2, 16, 7)
+    # the commanded 0.5 rad per step is clipped to the velocity limit times the control period
+    m = TASK.max_joint_step(robot)
+    torch.testing.assert_close(m, torch.tensor([0.2175] * 4 + [0.261] * 3, dtype=torch.float64))
+    step = res.q[:, 1] - res.q[:, 0]
+    moving = res.q[:, 1] < robot.upper_limits.float()
+    torch.testing.assert_close(step[moving], m.float().expand(2, 7)[moving])
+    assert float((res.q.diff(dim=1) - m.float()).max()) <= 1e-6
+    with pytest.raises(ValueError, match="control_period"):
+        dataclasses.replace(TASK, control_period=0.0).max_joint_step(robot)
 
 
 # ---- the shipped checkpoint ---------------------------------------------------------------

@@ -2,8 +2,8 @@
 
 A handful of episodes of the default scene (the benchmark's task, seed 1): the
 policy plans 16-step joint-delta chunks with DDIM in 10 steps; unguided, its arm
-sweeps through the box; with NUDGE (rho = 0.15, the value `nudge bench sphere` chooses on
-calibration episodes, with the benchmark's kappa) the same policy, the same noise and the same episodes avoid it. Prints a
+sweeps through the box; with NUDGE (rho = 0.15, from the benchmark's sweep, with kappa
+calibrated on 50 episodes of the benchmark's calibration seed) the same policy, the same noise and the same episodes avoid it. Prints a
 table and writes ``demo_paths.png`` and ``demo_denoising.png`` (timing: :data:`DURATION`).
 """
 
@@ -35,7 +35,7 @@ DESCRIPTION = (f"The shipped sphere-manifold policy on 20 episodes of the benchm
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=20, help="episodes of the benchmark's scene (default 20)")
     p.add_argument("--rho", type=float, default=0.15,
-                   help="NUDGE scale (default 0.15, the benchmark's calibration choice)")
+                   help="NUDGE scale (default 0.15, from the benchmark's rho sweep)")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="folder for the figures (default out/demo)")
     p.add_argument("--no-figures", action="store_true", help="print the table only")
 

@@ -121,23 +121,30 @@ def metrics_figure(record: dict, paper: dict, png: str | Path) -> None:
 
 
 def sweep_figure(record: dict, png: str | Path) -> None:
-    """NUDGE's success, reach and collision episodes against rho, the other methods as lines."""
+    """NUDGE over rho (the paper's step, the Gauss-Newton step, and that step with the verifier), the others as lines."""
     plt = _plt()
-    rhos = [float(r) for r in record["sweep"]]
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    curves = [("sweep", "NUDGE (paper's step)", "o-", "k"),
+              ("sweep_gauss_newton", "NUDGE, Gauss-Newton step (rho = its cap)", "s-", "#d62728"),
+              ("sweep_gauss_newton_verifier", "NUDGE, Gauss-Newton step + verifier", "^-", "#2ca02c")]
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8))
     others = {k: v for k, v in record["methods"].items() if not k.startswith("NUDGE")}
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for ax, (key, label) in zip(axes, (("success", "Success %"), ("reach", "Reach %"), ("coll_ep", "Coll. Ep. %"))):
-        ax.plot(rhos, [record["sweep"][str(r)][key] if str(r) in record["sweep"] else np.nan for r in rhos],
-                "o-", color="k", label="NUDGE")
+    panels = (("success", "Success %"), ("reach", "Reach %"), ("coll_ep", "Coll. Ep. %"), ("sphere_err_cm", "Sphere Err. (cm)"))
+    for ax, (key, label) in zip(axes, panels):
+        for field, name, style, color in curves:
+            sweep = record.get(field) or {}
+            if sweep:
+                rhos = sorted(float(r) for r in sweep)
+                ax.plot(rhos, [sweep[str(r)][key] for r in rhos], style, color=color, ms=4, label=name)
         for i, (name, m) in enumerate(others.items()):
             ax.axhline(m["summary"][key], color=colors[i % len(colors)], ls="--", lw=1, label=name)
         ax.set_xscale("log")
         ax.set_xlabel("rho (normalized guidance scale)")
         ax.set_title(label, fontsize=10)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.suptitle(f"NUDGE over rho, {record['n_episodes']} episodes (dashed: the other methods)", fontsize=10)
+    axes[0].legend(fontsize=6)
+    fig.suptitle(f"NUDGE over rho, {record['n_episodes']} episodes, joint velocity limits "
+                 f"(dashed: the other methods)", fontsize=10)
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)

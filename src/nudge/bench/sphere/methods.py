@@ -1,9 +1,11 @@
 """The methods the sphere benchmark compares, as :class:`~nudge.bench.sphere.rollout.Planner` s.
 
 ``Vanilla`` samples the policy unguided; ``Nudge`` samples it with a :class:`nudge.Guide`
-(whole-body spheres, the episode's box, constant ``rho`` on every denoising step).
-The baselines of SPEC section 6 are in :mod:`nudge.baselines` and are wrapped here the
-same way.
+(whole-body spheres, the episode's box, constant ``rho`` on every denoising step; the
+paper's step or a :class:`nudge.GaussNewtonStep`); ``NudgeVerified`` is
+:class:`nudge.NudgeVerifier`: the guided chunk, checked, with the RAIL-style fallback only
+where it fails. The baselines of SPEC section 6 are in :mod:`nudge.baselines` and are
+wrapped here the same way.
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ from .box_per_row import BoxPerRow
 from .policy import SpherePolicy
 from .task import Episodes
 
-__all__ = ["Vanilla", "Nudge", "PostProjected", "OmniGuideStyle", "RailStyle", "episode_world"]
+__all__ = ["Vanilla", "Nudge", "NudgeVerified", "PostProjected", "OmniGuideStyle", "RailStyle", "episode_world",
+           "step_name"]
 
 
 def _deltas(q: torch.Tensor, q_traj: torch.Tensor) -> torch.Tensor:
@@ -44,6 +47,15 @@ class Vanilla:
         return self.policy.deltas(self.policy.sample(q, p_goal, noise=noise))
 
 
+def step_name(step: nudge.GaussNewtonStep | None) -> str:
+    """A short table label of a step rule ("" for the paper's)."""
+    if step is None:
+        return ""
+    parts = [f"gain {step.gain:g}"] + ([f"tr {step.trust_region:g}"] if step.trust_region != float("inf") else []) \
+        + ([f"{step.iters} it"] if step.iters > 1 else [])
+    return f" GN ({', '.join(parts)})"
+
+
 class Nudge:
     """NUDGE: the guided DDIM sampler with ``rho`` fixed across the 10 denoising steps.
 
@@ -54,21 +66,60 @@ class Nudge:
         d_safe: safety margin of the hinge (metres).
         spheres: which sphere subset of the Panda guides (default "arm_hand": every
             moving link; the base spheres cannot move).
+        step: the guide's step rule (None: the paper's; or a :class:`nudge.GaussNewtonStep`).
     """
 
     def __init__(self, policy: SpherePolicy, rho: float, kappa: float, d_safe: float = 0.02,
-                 spheres: str = "arm_hand", schedule="all") -> None:
+                 spheres: str = "arm_hand", schedule="all", step: nudge.GaussNewtonStep | None = None) -> None:
         self.policy, self.rho, self.kappa, self.d_safe, self.schedule = policy, rho, kappa, d_safe, schedule
+        self.step = step
         self.robot = policy.robot.with_spheres(spheres)
-        self.name = f"NUDGE rho={rho:g}"
+        self.name = f"NUDGE{step_name(step)} rho={rho:g}" if isinstance(rho, (int, float)) else f"NUDGE{step_name(step)} rho={list(rho)}"
         self.guide = None
 
     def reset(self, episodes: Episodes) -> None:
         cost = nudge.CollisionCost(self.robot, episode_world(episodes), d_safe=self.d_safe)
-        self.guide = nudge.Guide(cost, self.policy.decoder(), rho=self.rho, kappa=self.kappa, schedule=self.schedule)
+        self.guide = nudge.Guide(cost, self.policy.decoder(), rho=self.rho, kappa=self.kappa, schedule=self.schedule,
+                                 step=self.step)
 
     def plan(self, q, p_goal, noise):
         return self.policy.deltas(self.policy.sample(q, p_goal, guide=self.guide, noise=noise))
+
+
+class NudgeVerified(Nudge):
+    """NUDGE + verifier (:class:`nudge.NudgeVerifier`): the guided chunk, checked as RAIL-style checks it.
+
+    The check is the RAIL-style one (the ``arm_hand`` spheres against the episode's box with
+    a ``margin``, two interpolated configurations between steps, on the path the robot
+    executes under its velocity limit), with the margin relative to where the robot stands
+    (``relative``: ``min(margin, clearance at q_t)``; 8% of the calibration episodes start
+    inside the 1 cm sphere margin without touching the box, and the absolute check would
+    freeze them); a chunk that fails gets the fallback (``"backup"``: the verified tail of
+    the last safe plan, then a hold; or ``"prefix"``). Arguments as :class:`Nudge`, plus
+    ``margin``, ``fallback`` and ``relative`` (:class:`nudge.baselines.SafetyFilter`).
+    """
+
+    def __init__(self, policy: SpherePolicy, rho: float, kappa: float, d_safe: float = 0.02, margin: float = 0.01,
+                 spheres: str = "arm_hand", schedule="all", step: nudge.GaussNewtonStep | None = None,
+                 fallback: str = "backup", relative: bool = True) -> None:
+        super().__init__(policy, rho, kappa, d_safe, spheres, schedule, step)
+        self.margin, self.fallback, self.relative = margin, fallback, relative
+        self.name = f"NUDGE{step_name(step)} rho={rho:g} + verifier"
+
+    def reset(self, episodes: Episodes) -> None:
+        super().reset(episodes)
+        check = SafetyFilter(self.robot, episode_world(episodes), margin=self.margin,
+                             max_step=self.policy.task.max_joint_step(self.robot), fallback=self.fallback,
+                             relative=self.relative)
+        self.verifier = nudge.NudgeVerifier(self.guide, check)
+        self.backup, self.executed, self.rejected = None, 0, 0
+
+    def plan(self, q, p_goal, noise):
+        A = self.policy.sample(q, p_goal, guide=self.guide, noise=noise)
+        out, verdict = self.verifier(A, q, self.executed, self.backup)
+        self.backup, self.executed = verdict.backup, self.policy.task.exec_steps
+        self.rejected += int(verdict.fallback.sum())
+        return _deltas(q, out)
 
 
 class PostProjected:
@@ -111,12 +162,16 @@ class RailStyle:
 
     name = "RAIL-style"
 
-    def __init__(self, policy: SpherePolicy, margin: float = 0.01, spheres: str = "arm_hand") -> None:
-        self.policy, self.margin = policy, margin
+    def __init__(self, policy: SpherePolicy, margin: float = 0.01, spheres: str = "arm_hand",
+                 relative: bool = False) -> None:
+        self.policy, self.margin, self.relative = policy, margin, relative
         self.robot = policy.robot.with_spheres(spheres)
+        if relative:
+            self.name = "RAIL-style, relative margin"
 
     def reset(self, episodes: Episodes) -> None:
-        self.filter = SafetyFilter(self.robot, episode_world(episodes), margin=self.margin)
+        self.filter = SafetyFilter(self.robot, episode_world(episodes), margin=self.margin,
+                                   max_step=self.policy.task.max_joint_step(self.robot), relative=self.relative)
         self.executed = 0
         self.rejected = 0
 

@@ -2,7 +2,10 @@
 
 All ``E`` episodes advance together: every ``exec_steps = 8`` control steps the planner
 is asked for a chunk of ``H = 16`` joint deltas for every episode at once, and the first
-8 are executed (``q_{t+1} = clip(q_t + delta_q, limits)``) for ``max_steps = 72`` steps.
+8 are executed for ``max_steps = 72`` steps: ``q_{t+1} = clip(q_t + clip(delta_q, -m, m),
+limits)`` with ``m`` the joint-velocity limit times the control period
+(:meth:`~nudge.bench.sphere.task.SphereTask.max_joint_step`;
+:func:`nudge.baselines.execute_deltas`, the execution model the safety filter verifies).
 The initial noise of each replan comes from one generator seeded per run, drawn in the
 same order for every method, so all methods see identical starts, goals, boxes and noise.
 
@@ -27,6 +30,8 @@ from typing import Protocol
 import torch
 from tqdm import tqdm
 
+from nudge.baselines import execute_deltas
+
 from .task import Episodes, SphereTask
 
 __all__ = ["Planner", "Rollout", "rollout", "replan_noise", "evaluate", "METRICS"]
@@ -48,10 +53,16 @@ class Planner(Protocol):
 
 @dataclass
 class Rollout:
-    """Joints ``q [E, T + 1, 7]`` (row 0 the start) and every chunk planned ``chunks [R, E, H, 7]``."""
+    """Joints ``q [E, T + 1, 7]`` (row 0 the start), every chunk planned ``chunks [R, E, H, 7]``, and
+    ``limited [E, T]`` bool: control steps whose commanded delta exceeded the velocity limit on some joint."""
 
     q: torch.Tensor
     chunks: torch.Tensor
+    limited: torch.Tensor | None = None
+
+    def limited_pct(self) -> float:
+        """Percentage of control steps the velocity limit clipped."""
+        return 100.0 * float(self.limited.double().mean()) if self.limited is not None else 0.0
 
 
 def _noise_draws(E: int, task: SphereTask, n_q: int, seed: int):
@@ -74,11 +85,12 @@ def rollout(planner: Planner, episodes: Episodes, task: SphereTask, robot, seed:
     """Run ``planner`` on every episode for ``task.max_steps`` control steps."""
     E = len(episodes)
     lo, hi = robot.lower_limits.float(), robot.upper_limits.float()
+    max_step = task.max_joint_step(robot).float()
     draws = _noise_draws(E, task, robot.n_q, seed)
     q = episodes.q_start.float().clone()
     goal = episodes.p_goal.float()
     planner.reset(episodes)
-    qs, chunks = [q.clone()], []
+    qs, chunks, limited = [q.clone()], [], []
     n_plans = -(-task.max_steps // task.exec_steps)
     bar = tqdm(total=n_plans, desc=getattr(planner, "name", "planner"), unit="plan", disable=None if progress else True, leave=False)  # None: only on a terminal
     for step in range(task.max_steps):
@@ -87,10 +99,12 @@ def rollout(planner: Planner, episodes: Episodes, task: SphereTask, robot, seed:
             chunk = planner.plan(q, goal, noise).float()
             chunks.append(chunk)
             bar.update(1)
-        q = torch.minimum(torch.maximum(q + chunk[:, step % task.exec_steps], lo), hi)
+        i = step % task.exec_steps
+        limited.append((chunk[:, i].abs() > max_step).any(-1))
+        q = execute_deltas(q, chunk[:, i:i + 1], lo, hi, max_step)[:, 0]
         qs.append(q.clone())
     bar.close()
-    return Rollout(torch.stack(qs, dim=1), torch.stack(chunks))
+    return Rollout(torch.stack(qs, dim=1), torch.stack(chunks), torch.stack(limited, dim=1))
 
 
 def evaluate(result: Rollout, episodes: Episodes, task: SphereTask, robot, checker) -> dict:

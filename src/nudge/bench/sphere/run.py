@@ -17,7 +17,13 @@ disjoint from the test set), sampler noise ``noise_seed`` (0, identical for ever
 method). ``kappa`` is the median non-zero l_inf guidance-gradient norm over every chunk
 the unguided policy plans on the calibration episodes (SPEC section 3). Besides the
 paper's three rho, the table has one NUDGE row whose rho is chosen on the calibration
-episodes alone (highest success over ``SWEEP``), the way a user would tune it.
+episodes alone (highest success over ``SWEEP``), the way a user would tune it; one row
+with the Gauss-Newton step (:class:`nudge.GaussNewtonStep`, its gain and iterations
+chosen on the calibration episodes alone over ``GN_CANDIDATES``, rho ``GN_RHO`` as its
+cap), and that step with the verifier (:class:`nudge.NudgeVerifier`).
+
+The robot executes every method's chunks under the Panda's joint velocity limits at the
+task's control period (:meth:`~nudge.bench.sphere.task.SphereTask.max_joint_step`).
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ import nudge
 from ..contact import BoxContactChecker
 from ..report import machine_info, markdown_table
 from .box_per_row import BoxPerRow
-from .methods import Nudge, OmniGuideStyle, PostProjected, RailStyle, Vanilla
+from .methods import Nudge, NudgeVerified, OmniGuideStyle, PostProjected, RailStyle, Vanilla
 from .policy import SpherePolicy, load_pretrained
 from .rollout import METRICS, rollout, evaluate
 from .task import Episodes, make_episodes
@@ -90,17 +96,49 @@ def select_rho(policy: SpherePolicy, calib: Episodes, kappa: float, candidates, 
     return best, {str(k): v[0] for k, v in scores.items()}
 
 
+# The Gauss-Newton step's candidates (gain, iterations on the last step) and its rho (the cap w_k).
+GN_CANDIDATES = ((1.0, 1), (1.0, 2), (2.0, 1), (2.0, 2), (3.0, 1))
+GN_RHO = 0.5
+
+
+def select_gauss_newton(policy: SpherePolicy, calib: Episodes, kappa: float, noise_seed: int, d_safe: float,
+                        checker, candidates=GN_CANDIDATES, rho: float = GN_RHO,
+                        progress: bool = False) -> tuple[nudge.GaussNewtonStep, dict]:
+    """The Gauss-Newton step with the highest success on the calibration episodes.
+
+    Ties: fewer collision episodes, then the smaller sphere error, then fewer iterations
+    and the smaller gain. Never looks at the test episodes; returns the step and every
+    candidate's calibration summary.
+    """
+    task, robot = policy.task, policy.robot
+    scores, summaries = {}, {}
+    for gain, iters in candidates:
+        step = nudge.GaussNewtonStep(gain=gain, iters=iters)
+        res = rollout(Nudge(policy, rho, kappa, d_safe=d_safe, step=step), calib, task, robot, seed=noise_seed,
+                      progress=False)
+        s = evaluate(res, calib, task, robot, checker)["summary"]
+        scores[(gain, iters)] = (s["success"], -s["coll_ep"], -round(s["sphere_err_cm"], 3), -iters, -gain)
+        summaries[f"gain={gain:g}, iters={iters}"] = s
+    gain, iters = max(scores, key=scores.get)
+    if progress:
+        print(f"  Gauss-Newton step chosen on the calibration episodes: gain {gain:g}, {iters} iteration(s)",
+              file=sys.stderr)
+    return nudge.GaussNewtonStep(gain=gain, iters=iters), summaries
+
+
 def methods(policy: SpherePolicy, kappa: float, rhos=(0.01, 0.04, 0.07), d_safe: float = 0.02) -> list:
-    return [Vanilla(policy), PostProjected(policy, d_safe=d_safe), OmniGuideStyle(policy), RailStyle(policy)] + \
+    return [Vanilla(policy), PostProjected(policy, d_safe=d_safe), OmniGuideStyle(policy), RailStyle(policy),
+            RailStyle(policy, relative=True)] + \
         [Nudge(policy, rho, kappa, d_safe=d_safe) for rho in rhos]
 
 
 SWEEP = (0.005, 0.01, 0.02, 0.04, 0.07, 0.1, 0.15, 0.2, 0.3, 0.5)
+GN_SWEEP = (0.01, 0.04, 0.1, 0.2, 0.5)  # the Gauss-Newton step (with and without the verifier) over its cap rho
 
 
-def run_benchmark(policy: SpherePolicy, n_episodes: int = 200, n_calib: int = 50, seed: int = 1,
+def run_benchmark(policy: SpherePolicy, n_episodes: int = 200, n_calib: int = 200, seed: int = 1,
                   calib_seed: int = 2, noise_seed: int = 0, rhos=(0.01, 0.04, 0.07), d_safe: float = 0.02,
-                  sweep=SWEEP, progress: bool = True) -> dict:
+                  sweep=SWEEP, gn_sweep=GN_SWEEP, progress: bool = True) -> dict:
     """Run every method; returns the record that :func:`write` saves."""
     task, robot = policy.task, policy.robot
     checker = BoxContactChecker()
@@ -108,34 +146,48 @@ def run_benchmark(policy: SpherePolicy, n_episodes: int = 200, n_calib: int = 50
     calib = make_episodes(robot, task, n_calib, calib_seed, checker=checker)
     cal = calibrate(policy, calib, noise_seed, d_safe)
     chosen, selection = select_rho(policy, calib, cal.kappa, SWEEP, noise_seed, d_safe, checker, progress)
+    gn, gn_selection = select_gauss_newton(policy, calib, cal.kappa, noise_seed, d_safe, checker, progress=progress)
     record = {"task": {k: v for k, v in asdict(task).items() if k != "ik"},
               "seeds": {"episodes": seed, "calibration": calib_seed, "noise": noise_seed},
               "n_episodes": n_episodes, "n_calibration": n_calib, "kappa": cal.kappa, "kappa_meta": cal.meta,
               "d_safe": d_safe, "policy": getattr(policy, "info", {}), "methods": {}, "timing_s": {},
               "rho_selection": {"chosen": chosen, "on": f"{n_calib} calibration episodes (seed {calib_seed})",
-                                "success_by_rho": selection}}
+                                "success_by_rho": selection},
+              "gauss_newton_selection": {"chosen": {"gain": gn.gain, "iters": gn.iters, "rho": GN_RHO},
+                                         "on": f"{n_calib} calibration episodes (seed {calib_seed})",
+                                         "candidates": gn_selection},
+              "velocity_limit": {"control_period_s": task.control_period,
+                                 "max_joint_step_rad": [round(v, 4) for v in task.max_joint_step(robot).tolist()]}}
     record["_tcp"], record["_contact"], record["_q"] = {}, {}, {}
     ms = methods(policy, cal.kappa, rhos, d_safe)
     ms.append(Nudge(policy, chosen, cal.kappa, d_safe=d_safe))
     ms[-1].name = f"NUDGE rho={chosen:g} (chosen on calibration)"
+    ms.append(Nudge(policy, GN_RHO, cal.kappa, d_safe=d_safe, step=gn))
+    ms.append(NudgeVerified(policy, GN_RHO, cal.kappa, d_safe=d_safe, step=gn))
     for m in ms:
         t0 = time.perf_counter()
         res = rollout(m, episodes, task, robot, seed=noise_seed, progress=progress)
         ev = evaluate(res, episodes, task, robot, checker)
         record["timing_s"][m.name] = round(time.perf_counter() - t0, 2)
         extra = {"w": m.guide.weights} if isinstance(m, Nudge) else {}
-        if isinstance(m, RailStyle):
-            extra = {"rejected_chunks": m.rejected}
+        extra["velocity_limited_steps_pct"] = res.limited_pct()
+        if isinstance(m, (RailStyle, NudgeVerified)):
+            extra["rejected_chunks"] = m.rejected
         record["methods"][m.name] = {"summary": ev["summary"], "per_episode": ev["per_episode"], **extra}
         record["_tcp"][m.name], record["_contact"][m.name], record["_q"][m.name] = ev["tcp"], ev["contact"], res.q
         if progress:
             s = ev["summary"]
             print(f"  {m.name:18s} success {s['success']:5.1f}%  reach {s['reach']:5.1f}%  coll.ep {s['coll_ep']:5.1f}%  "
                   f"sphere err {s['sphere_err_cm']:.2f} cm  ({record['timing_s'][m.name]:.1f} s)", file=sys.stderr)
-    record["sweep"] = {}
+    record["sweep"], record["sweep_gauss_newton"], record["sweep_gauss_newton_verifier"] = {}, {}, {}
     for rho in sweep:  # NUDGE alone over a wider range of rho (the figure sphere_rho_sweep.png)
         res = rollout(Nudge(policy, rho, cal.kappa, d_safe=d_safe), episodes, task, robot, seed=noise_seed, progress=progress)
         record["sweep"][str(rho)] = evaluate(res, episodes, task, robot, checker)["summary"]
+    for rho in (gn_sweep if sweep else ()):  # the chosen Gauss-Newton step over its cap, alone and verified
+        for key, cls in (("sweep_gauss_newton", Nudge), ("sweep_gauss_newton_verifier", NudgeVerified)):
+            res = rollout(cls(policy, rho, cal.kappa, d_safe=d_safe, step=gn), episodes, task, robot, seed=noise_seed,
+                          progress=progress)
+            record[key][str(rho)] = evaluate(res, episodes, task, robot, checker)["summary"]
     record["_episodes"] = episodes
     return record
 
@@ -157,17 +209,26 @@ def write(record: dict, out: Path, command: str, policy: SpherePolicy, figures: 
     tcp, contact, qs, episodes = (record.pop(k) for k in ("_tcp", "_contact", "_q", "_episodes"))
     record["command"], record["machine"] = command, machine_info()
     (out / "sphere.json").write_text(json.dumps(record, indent=1) + "\n")
-    m = record["machine"]
+    m, vl, gn = record["machine"], record["velocity_limit"], record["gauss_newton_selection"]["chosen"]
     md = (f"# Sphere-manifold benchmark\n\nCommand: `{command}`  \n"
           f"Machine: {m['cpu']} ({m['logical_cores']} logical cores), {m['os']}, Python {m['python']}, "
           f"torch {m['torch']}, {m['date']}  \n"
           f"{record['n_episodes']} test episodes (seed {record['seeds']['episodes']}), kappa = {record['kappa']:.4g} "
           f"from {record['n_calibration']} calibration episodes (seed {record['seeds']['calibration']}), "
-          f"d_safe = {record['d_safe']} m.\n\n"
+          f"d_safe = {record['d_safe']} m.  \n"
+          f"Joint velocity limits (the Panda's, from its URDF) at a {vl['control_period_s']} s control period: "
+          f"at most {', '.join(f'{v:g}' for v in vl['max_joint_step_rad'])} rad per control step; "
+          f"commanded steps the limit clipped: "
+          + ", ".join(f"{k} {v['velocity_limited_steps_pct']:.2f}%" for k, v in record["methods"].items()) + ".  \n"
+          f"Chosen on the calibration episodes only: rho = {record['rho_selection']['chosen']:g} for the paper's step; "
+          f"the Gauss-Newton step's gain {gn['gain']:g} and {gn['iters']} iteration(s) on the last step, "
+          f"rho = {gn['rho']:g} as its cap.\n\n"
           f"{table(record)}\n\n"
           f"The paper's table (its policy, its task details):\n\n{paper_table()}\n\n"
           f"Wall time per method (rollout + contact check): "
-          + ", ".join(f"{k} {v:.1f} s" for k, v in record["timing_s"].items()) + "\n")
+          + ", ".join(f"{k} {v:.1f} s" for k, v in record["timing_s"].items())
+          + (f"; the whole command {record['total_time_s']:.0f} s (one thread)" if "total_time_s" in record else "")
+          + "\n")
     (out / "sphere.md").write_text(md)
     if figures:
         from .figures import denoising_figure, metrics_figure, paths_figure, sweep_figure
@@ -184,7 +245,8 @@ def write(record: dict, out: Path, command: str, policy: SpherePolicy, figures: 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out/sphere"), help="output folder (default out/sphere)")
     p.add_argument("--episodes", type=int, default=200, help="test episodes (default 200)")
-    p.add_argument("--calibration", type=int, default=50, help="calibration episodes for kappa and rho (default 50)")
+    p.add_argument("--calibration", type=int, default=200,
+                   help="calibration episodes for kappa, rho and the Gauss-Newton step (default 200)")
     p.add_argument("--seed", type=int, default=1, help="test-episode seed (default 1)")
     p.add_argument("--policy", type=Path, default=None, help="checkpoint (default: the shipped one)")
     p.add_argument("--quick", action="store_true",
@@ -198,7 +260,7 @@ def check_arguments(args: argparse.Namespace) -> None:
     for flag, v in (("--episodes", args.episodes), ("--calibration", args.calibration), ("--threads", args.threads)):
         if v < 1:
             raise ValueError(f"{flag} must be >= 1, got {v}")
-    if args.quick and (args.episodes != 200 or args.calibration != 50):
+    if args.quick and (args.episodes != 200 or args.calibration != 200):
         raise ValueError("--quick runs 8 test and 8 calibration episodes; give either --quick or --episodes/--calibration")
 
 

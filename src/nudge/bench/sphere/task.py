@@ -22,6 +22,13 @@ Design (SPEC section 7 leaves the centre and the orientation open; these are our
 * The TCP moves along the great circle at a constant ``step_angle`` per control step
   (0.06 rad = 1.5 cm of arc), then holds at the goal. Joints come from DLS IK, each
   step seeded with the previous step's solution, the first from the ready pose.
+* Joint velocity limits: the robot executes one control step every ``control_period``
+  = 0.1 s (10 Hz, the rate the TCP's 1.5 cm steps give 15 cm/s at), and no joint moves
+  faster than the Panda's velocity limit from its URDF (Franka's datasheet: 2.175 rad/s
+  for joints 1-4, 2.61 rad/s for joints 5-7), so a commanded joint delta is clipped to
+  0.2175 / 0.261 rad per step (:meth:`SphereTask.max_joint_step`). The demonstrations
+  move a joint by at most 0.08 rad per step (37% of the limit), so the policy trained on
+  them is unaffected; what the limit stops is a method that jumps the arm.
 * Boxes: axis-aligned, sides uniform in [6, 12] cm, centre uniform within +-8 cm of the
   sphere's centre per axis. A box that touches the robot at the episode's start or goal
   configuration is resampled (no method could avoid such a contact).
@@ -60,8 +67,22 @@ class SphereTask:
     exec_steps: int = 8
     max_steps: int = 72
     reach_tol: float = 0.3
+    control_period: float = 0.1
     on_sphere_tol: float = 0.05
     ik: IKConfig = field(default_factory=lambda: IKConfig(max_iters=60))
+
+    def max_joint_step(self, robot) -> torch.Tensor:
+        """``[n_q]`` float64: the largest joint motion per control step, ``velocity limit * control_period`` (radians).
+
+        The velocity limits are the robot's own (its URDF's ``<limit velocity=...>``);
+        ``control_period <= 0`` or a joint without a finite limit raises.
+        """
+        if not self.control_period > 0:
+            raise ValueError(f"control_period must be > 0 seconds, got {self.control_period!r}")
+        v = torch.tensor([j.velocity for j in robot.joints], dtype=_F64)
+        if not (torch.isfinite(v).all() and (v > 0).all()):
+            raise ValueError(f"{robot.name} needs a finite velocity limit on every joint for the sphere task, got {v.tolist()}")
+        return v * self.control_period
 
     def center_t(self) -> torch.Tensor:
         return torch.tensor(self.center, dtype=_F64)
