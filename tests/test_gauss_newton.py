@@ -2,40 +2,24 @@
 
 Its step length against its derivation, finite differences in float64, the identities
 (w = 0, empty world, no contact), the trust region, the iterations, bad options, host
-syncs, torch.compile, every sampler and decoder, and distribution preservation with the
-exact Gaussian-mixture denoiser of tests/samplers/test_distribution.py.
+syncs and every sampler and decoder. torch.compile: tests/test_guidance.py; distribution
+preservation with the exact Gaussian-mixture denoiser: tests/samplers/test_distribution.py
+(both run for the paper's step and this one).
 """
 
 from __future__ import annotations
-
-import math
 
 import pytest
 import torch
 
 import nudge
-from nudge.decoders import EEFDelta, JointDelta, JointPose, Normalizer
+from nudge.decoders import EEFDelta, JointDelta, JointPose
 from nudge.samplers import DiffusionSchedule, ddim_sample, ddpm_sample, flow_sample
 from nudge.world import Box, Union
 from tests._syncs import CountSyncs
-from tests.samplers.test_distribution import N as GMM_N, SIGMA, _box_at, _hand, _run, _stats
+from tests.test_guidance import READY, setup  # noqa: F401  (the guide tests' scene, a pytest fixture)
 
-READY = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78]
 GN = nudge.GaussNewtonStep
-
-
-@pytest.fixture(scope="module")
-def setup():
-    robot = nudge.load_robot("panda")
-    world = Union([Box(center=(0.45, 0.0, 0.45), half_extents=(0.06, 0.08, 0.06))])
-    cost = nudge.CollisionCost(robot, world, d_safe=0.03)
-    stats = {"min": [-0.05] * 7 + [0.0], "max": [0.05] * 7 + [1.0]}
-    dec = JointDelta(robot, action_dim=8, normalizer=Normalizer.from_stats(stats, "min_max"))
-    g = torch.Generator().manual_seed(0)
-    A = 0.5 * torch.randn(4, 16, 8, generator=g, dtype=torch.float64)
-    q_t = torch.tensor(READY, dtype=torch.float64).expand(4, 7) + 0.2 * torch.randn(4, 7, generator=g,
-                                                                                       dtype=torch.float64)
-    return robot, cost, dec, A, q_t
 
 
 def test_step_is_the_polyak_length_capped_by_w(setup):
@@ -197,22 +181,6 @@ def test_it_lowers_the_cost_through_every_sampler_and_decoder(kind, sampler):
     assert bool((c_guided < 0.05 * c_bare).all()), (c_bare, c_guided)
 
 
-def test_compiles_under_inference_mode(setup):
-    robot = nudge.load_robot("panda")
-    world = Union([Box(center=(0.45, 0.0, 0.45), half_extents=(0.06, 0.08, 0.06))])
-    guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointDelta(robot, action_scale=0.05), w=1.0,
-                        step=GN(gain=2.0, trust_region=0.5, iters=2))
-    step = torch.compile(lambda a, q: guide(a, q, 1, 10)[0], dynamic=False)
-    g = torch.Generator().manual_seed(1)
-    A = torch.randn(2, 16, 7, generator=g)
-    q_t = torch.tensor(READY).expand(2, 7).contiguous()
-    with torch.inference_mode():
-        compiled = step(A, q_t)
-        eager = guide(A, q_t, 1, 10)[0]
-    torch.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-6)
-    assert not torch.equal(eager, A)
-
-
 def test_no_host_syncs_beyond_the_boundary_check(setup):
     _, cost, dec, A, q_t = setup
     guide = nudge.Guide(cost, dec, w=10.0, step=GN(trust_region=0.3, iters=3))
@@ -237,46 +205,3 @@ def test_step_must_be_a_step_rule(setup):
     _, cost, dec, _, _ = setup
     with pytest.raises(ValueError, match="GaussNewtonStep"):
         nudge.Guide(cost, dec, w=1.0, step="gauss-newton")
-
-
-# ---------------------------------------------------------- distribution preservation
-@pytest.fixture(scope="module")
-def robot():
-    return nudge.load_robot("panda")
-
-
-@pytest.mark.parametrize("kind", ["ddim", "flow"])
-def test_gmm_obstacle_between_modes_keeps_proportions_and_means(robot, kind):
-    """As tests/samplers/test_distribution.py for the paper's step (last 3 of 10 steps)."""
-    world = _box_at(_hand(robot, 0.0))
-    guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointPose(robot), w=2.0,
-                        schedule=("last", 3), step=GN(gain=2.0, iters=2))
-    bare, guided = _run(kind, None), _run(kind, guide)
-    left_b, p_b = _stats(bare)
-    left_g, p_g = _stats(guided)
-    assert abs(p_g - p_b) <= 3 * math.sqrt(0.25 / GMM_N), (p_b, p_g)
-    for mask_b, mask_g in ((left_b, left_g), (~left_b, ~left_g)):
-        m_b, m_g = bare[mask_b].mean(0), guided[mask_g].mean(0)
-        assert float((m_g - m_b).abs().max()) <= 3 * SIGMA / math.sqrt(int(mask_g.sum()))
-
-
-@pytest.mark.parametrize("schedule", [("last", 3), "all"])
-@pytest.mark.parametrize("kind", ["ddim", "flow"])
-def test_gmm_obstacle_over_a_mode_is_left(robot, kind, schedule):
-    world = _box_at(_hand(robot, 0.7))
-    contact = nudge.CollisionCost(robot, world, d_safe=0.0)
-    guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointPose(robot), w=2.0,
-                        schedule=schedule, step=GN(gain=2.0, iters=2))
-    bare, guided = _run(kind, None), _run(kind, guide)
-    assert float((contact(bare)[0] > 0).double().mean()) > 0.4
-    assert float((contact(guided)[0] > 0).double().mean()) < 0.05
-
-
-@pytest.mark.parametrize("kind", ["ddim", "flow"])
-def test_gmm_all_steps_keeps_proportions(robot, kind):
-    world = _box_at(_hand(robot, 0.0))
-    guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointPose(robot), w=2.0,
-                        step=GN(gain=2.0, iters=2))
-    bare, guided = _run(kind, None), _run(kind, guide)
-    assert not torch.equal(bare, guided)
-    assert abs(_stats(guided)[1] - _stats(bare)[1]) <= 3 * math.sqrt(0.25 / GMM_N)

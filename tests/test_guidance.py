@@ -135,11 +135,14 @@ def test_off_schedule_steps_do_not_read_the_chunk(setup):
         guide(bad, q_t, 2, 10)  # on the schedule the chunk is checked before any guidance
 
 
-def test_a_fresh_guide_compiles_first_under_inference_mode():
+@pytest.mark.parametrize("step", [None, nudge.GaussNewtonStep(gain=2.0, trust_region=0.5, iters=2)],
+                         ids=["paper", "gauss-newton"])
+def test_a_fresh_guide_compiles_first_under_inference_mode(step):
     # Nothing evaluated eagerly before compiling: every constant cache must already exist.
     robot = nudge.load_robot("panda")
     world = Union([Box(center=(0.45, 0.0, 0.45), half_extents=(0.06, 0.08, 0.06))])
-    guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointDelta(robot, action_scale=0.05), w=1.0)
+    guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointDelta(robot, action_scale=0.05), w=1.0,
+                        step=step)
     step = torch.compile(lambda a, q: guide(a, q, 1, 10)[0], dynamic=False)
     g = torch.Generator().manual_seed(1)
     A = torch.randn(2, 16, 7, generator=g)

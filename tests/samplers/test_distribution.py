@@ -14,6 +14,9 @@ Statistics (N = 512 chunks, common random numbers for guided and unguided, w = 2
   DDIM, 5 mrad for flow matching), so for that schedule only proportions are asserted;
 - obstacle over the left mode: the fraction of chunks in contact drops from about half
   to under 5%, with either schedule.
+
+Every test runs for the paper's step and for the Gauss-Newton step
+(``nudge.GaussNewtonStep(gain=2, iters=2)``, the same ``w`` as its cap).
 """
 
 from __future__ import annotations
@@ -81,6 +84,9 @@ def _run(kind, guide):
     return flow_sample(gmm_velocity, None, robot_q, guide, 10, noise=noise)
 
 
+STEPS = {"paper": None, "gauss-newton": nudge.GaussNewtonStep(gain=2.0, iters=2)}
+
+
 @pytest.fixture(scope="module")
 def robot():
     return nudge.load_robot("panda")
@@ -101,12 +107,13 @@ def _stats(A):
     return left, float(left.double().mean())
 
 
+@pytest.mark.parametrize("step", list(STEPS))
 @pytest.mark.parametrize("schedule", [("last", 3), "all"])
 @pytest.mark.parametrize("kind", ["ddim", "flow"])
-def test_obstacle_between_modes_keeps_proportions_and_means(robot, kind, schedule):
+def test_obstacle_between_modes_keeps_proportions_and_means(robot, kind, schedule, step):
     world = _box_at(_hand(robot, 0.0))  # where the averaged estimate of early steps reaches
     guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointPose(robot), w=2.0,
-                        schedule=schedule)
+                        schedule=schedule, step=STEPS[step])
     bare, guided = _run(kind, None), _run(kind, guide)
     assert not torch.equal(bare, guided), "the obstacle must be touched during sampling"
     left_b, p_b = _stats(bare)
@@ -120,13 +127,14 @@ def test_obstacle_between_modes_keeps_proportions_and_means(robot, kind, schedul
         assert float((m_g - m_b).abs().max()) <= 3 * se_m, float((m_g - m_b).abs().max())
 
 
+@pytest.mark.parametrize("step", list(STEPS))
 @pytest.mark.parametrize("schedule", [("last", 3), "all"])
 @pytest.mark.parametrize("kind", ["ddim", "flow"])
-def test_obstacle_over_a_mode_is_left(robot, kind, schedule):
+def test_obstacle_over_a_mode_is_left(robot, kind, schedule, step):
     world = _box_at(_hand(robot, 0.7))
     cost = nudge.CollisionCost(robot, world, d_safe=0.0)
     guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointPose(robot), w=2.0,
-                        schedule=schedule)
+                        schedule=schedule, step=STEPS[step])
     bare, guided = _run(kind, None), _run(kind, guide)
     hit_b = float((cost(bare)[0] > 0).double().mean())
     hit_g = float((cost(guided)[0] > 0).double().mean())
