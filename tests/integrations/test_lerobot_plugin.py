@@ -258,3 +258,47 @@ def test_plugin_is_discovered_by_lerobot():
         pytest.skip("plugins/lerobot_policy_nudge is not installed here (scripts/test_lerobot07.sh installs it)")
     register_third_party_plugins()
     assert "nudge" in PreTrainedConfig.get_known_choices()
+
+
+def test_live_esdf_world_from_a_running_service_guides(saved, tmp_path):
+    """--policy.esdf against a real ESDF server on loopback, fed by a simulated depth camera
+    looking at the box: the policy's client receives the map, every step is guided."""
+    pytest.importorskip("zmq")
+    import time
+
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from nudge.world import DepthFrame, DepthSender, EsdfServer, PinholeIntrinsics, look_at, render_depth
+
+    server = EsdfServer("tcp://127.0.0.1:*", "tcp://127.0.0.1:*", origin=(-0.2, -0.6, -0.1),
+                        extent=(1.2, 1.2, 1.0), voxel_size=0.04).start()
+    camera = DepthSender(server.frames_address)
+    policy = None
+    try:
+        log = tmp_path / "chunks.jsonl"
+        cfg = _cfg(saved, world=None, esdf=server.snapshots_address, esdf_timeout_s=0.05, esdf_max_age_s=5.0,
+                   log_path=str(log))
+        policy = make_policy(cfg=cfg, env_cfg=gym_nudge_panda.NudgePandaEnvConfig())
+        pre, post = make_pre_post_processors(policy_cfg=cfg, pretrained_path=cfg.pretrained_path)
+        K = PinholeIntrinsics(fx=120.0, fy=120.0, cx=79.5, cy=59.5, width=160, height=120)
+        T_cam = look_at((1.6, 0.8, 1.2), (0.45, 0.0, 0.45))
+        depth = render_depth(Box(**gym_nudge_panda.BOX), K, T_cam, max_depth=4.0)
+        world = policy.attachment.guide.cost.world
+        for _ in range(300):  # the first map: connections take a few milliseconds to come up
+            camera.send(DepthFrame(depth, K, T_cam, stamp=time.time()))
+            time.sleep(0.01)
+            if world.refresh().ok:
+                break
+        assert world.current.ok, world.current.reason
+        obs = {"observation.state": torch.tensor(READY).expand(2, 7).clone(),
+               "observation.environment_state": torch.zeros(2, 3)}
+        policy.reset()
+        with torch.inference_mode():
+            post(policy.select_action(pre(dict(obs))))
+        record = json.loads(log.read_text().splitlines()[0])
+        assert record["map"] == "ok" and record["active_steps"] == 10 and record["cost_first_active"] > 0
+    finally:
+        camera.close()
+        if policy is not None:
+            policy.attachment.guide.cost.world.client.close()
+        server.stop()

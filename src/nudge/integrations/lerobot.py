@@ -92,6 +92,7 @@ class Attachment:
         kind: ``"diffusion"`` or ``"flow"``.
         q_t: the joints read from the latest observation ``[B, n_q]``.
         infos: :class:`nudge.GuideInfo` of the guided steps of the latest chunk.
+        chunks: sampling runs (chunks) since attaching.
     """
 
     def __init__(self, policy, guide, kind: str, q_from_state: Callable[[torch.Tensor], torch.Tensor],
