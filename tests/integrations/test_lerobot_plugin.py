@@ -302,3 +302,26 @@ def test_live_esdf_world_from_a_running_service_guides(saved, tmp_path):
         if policy is not None:
             policy.attachment.guide.cost.world.client.close()
         server.stop()
+
+
+def test_flow_policies_get_a_decoder_over_the_padded_chunk(saved):
+    """PI0 / PI05 / SmolVLA sample chunks of max_action_dim (32) dims: the plugin's decoder
+    takes that width, the action statistics on the real dims and identity on the padding."""
+    import types
+
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    from nudge.decoders.normalize import Normalizer
+    from nudge.integrations.lerobot_plugin.build import build_guide
+
+    flow = types.SimpleNamespace(
+        model=types.SimpleNamespace(denoise_step=lambda **kw: None),
+        config=types.SimpleNamespace(max_action_dim=32, output_features={
+            "action": PolicyFeature(type=FeatureType.ACTION, shape=(7,))}))
+    norm = Normalizer.from_stats(STATS["action"], "min_max")
+    guide = build_guide(_cfg(saved, schedule="last:2"), flow, norm)
+    assert guide.decoder.action_dim == 32 and guide.schedule == ("last", 2)
+    a = torch.rand(3, 32) * 2 - 1
+    out = guide.decoder.normalizer.unnormalize(a)
+    torch.testing.assert_close(out[:, :7], norm.unnormalize(a[:, :7]))
+    assert torch.equal(out[:, 7:], a[:, 7:])
