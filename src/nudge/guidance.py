@@ -158,7 +158,7 @@ class Guide:
     What ``rho`` means: ``w_k kappa = rho_k / (1 - rho_k)`` is the l_inf length, in the
     decoder's *input* units, of the paper's step for a chunk whose gradient has the
     calibration's median size ``kappa``. With normalized actions (``[-1, 1]``) ``rho =
-    0.15`` moves such a chunk by 0.18 of an action's range. With raw actions (a decoder
+    0.15`` moves such a chunk by 0.18 normalized units (9% of an action's range). With raw actions (a decoder
     without a normalizer, radians for joint deltas) the same ``rho`` moves it by 0.18
     *rad* per action: ``kappa`` is measured by :func:`calibrate_kappa` in the same raw
     units, so ``w`` is consistent, but a move of 0.18 rad can cross between modes of
@@ -308,7 +308,9 @@ class Guide:
         The paper's update (this default) takes ``d = dC/dA [..., H, d]`` itself, the
         very tensor. Override it in a subclass to clip or precondition the step (the
         OmniGuide-style baseline clips its l2 norm per chunk). It runs inside the
-        guided step on trusted tensors: no checks, no host synchronisation.
+        guided step on trusted tensors: no checks, no host synchronisation. A guide with
+        a :class:`~nudge.gauss_newton.GaussNewtonStep` rule does not call it: that rule's
+        direction is ``dC/dA`` and its length is what the rule sets.
         """
         return grad_A
 
