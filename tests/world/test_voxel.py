@@ -153,17 +153,23 @@ def test_empty_cloud_is_an_empty_world_and_guidance_is_the_identity():
     assert out is A and "empty" in info.reason
 
 
-def test_from_points_sign_convention_and_exactness():
+@pytest.mark.parametrize("method", ["edt", "splat"])
+def test_from_points_is_the_distance_to_the_sample(method):
     pts = torch.tensor([[0.51, 0.49, 0.50]])
-    e = VoxelESDF.from_points(pts, (0.0, 0.0, 0.0), (50, 50, 50), voxel_size=0.02, method="splat")
+    e = VoxelESDF.from_points(pts, (0.0, 0.0, 0.0), (50, 50, 50), voxel_size=0.02, method=method)
     X = e.centers().reshape(-1, 3)
     d = (X - pts.double()).norm(dim=-1)
     inb = d < 0.1 - 1e-6
-    assert torch.allclose(e.values.reshape(-1)[inb].double(), (d[inb] - 0.01).clamp_min(-0.01), atol=1e-6)
-    e2 = VoxelESDF.from_points(pts, (0.0, 0.0, 0.0), (50, 50, 50), voxel_size=0.02, method="edt")
-    half_diag = 0.02 * math.sqrt(3) / 2  # edt: distance to the occupied voxel's centre
-    inb = d < 0.1 - half_diag
-    assert float((e2.values.reshape(-1)[inb].double() - (d[inb] - 0.01)).abs().max()) <= half_diag + 1e-6
+    assert torch.allclose(e.values.reshape(-1)[inb].double(), d[inb], atol=1e-6)  # to the sample itself
+    assert bool(((e.values.reshape(-1)[d > 0.1 + 1e-6] - 0.1).abs() < 1e-7).all())
+    m = VoxelESDF.from_points(pts, (0.0, 0.0, 0.0), (50, 50, 50), voxel_size=0.02, method=method, margin=0.01)
+    assert torch.allclose(m.values.reshape(-1)[inb].double(), d[inb] - 0.01, atol=1e-6)  # the explicit margin
+
+
+@pytest.mark.parametrize("margin", [-0.01, 0.1, float("nan"), True, "0.01"])
+def test_margin_must_be_in_metres_below_the_band(margin):
+    with pytest.raises(ValueError, match="margin"):
+        VoxelESDF.from_points(torch.zeros(1, 3), (0, 0, 0), (5, 5, 5), margin=margin)
 
 
 @pytest.mark.parametrize("vs", [0.0, -0.02, float("nan"), float("inf"), 1e-40, 5e-6])
@@ -294,7 +300,8 @@ def test_rebuild_from_the_latest_frame_forgets_removed_obstacles():
 
 
 def test_analytic_box_cross_check_from_points():
-    # Dense samples of a box surface: unsigned part agrees with |phi| outside the box.
+    # Dense samples of a box surface: the map reads the true distance outside the box,
+    # without the bias of measuring to voxel centres.
     box = Box(center=(0.3, 0.3, 0.3), half_extents=(0.1, 0.08, 0.06))
     g = torch.Generator().manual_seed(2)
     P = torch.rand(200000, 3, generator=g, dtype=torch.float64) * 0.4 + 0.1
@@ -304,8 +311,9 @@ def test_analytic_box_cross_check_from_points():
     X = e.centers().reshape(-1, 3)
     true = box.distance(X)[0]
     sel = (true > 0) & (true < 0.08)
-    err = (e.values.reshape(-1).double()[sel] + 0.01 - true[sel]).abs()
-    assert float((err < 0.02).double().mean()) >= 0.998
+    err = e.values.reshape(-1).double()[sel] - true[sel]
+    assert float(err.min()) > -1e-5  # never nearer than the surface
+    assert bool((err < VS).all()) and float(err.median()) < 0.001  # within a voxel; exact on faces
 
 
 @pytest.mark.cuda

@@ -1,22 +1,32 @@
-"""Band-limited Euclidean distance transforms on voxel grids (the ESDF's unsigned part).
+"""Band-limited Euclidean distance transforms on voxel grids, measured to the sensed surface.
 
-Both functions take points ``[N, 3]`` (world, metres), the grid's minimum corner
-``origin [3]``, ``shape (nx, ny, nz)``, ``voxel_size`` and ``band`` (metres), and return
-``(dist [nx, ny, nz] float32 metres, in_band [nx, ny, nz] bool, box)``: ``dist`` is
-exact where below ``band`` (``in_band``), else ``band``; ``box = (lo, hi)`` voxel index
-bounds that contain every ``in_band`` voxel. Points outside the grid are ignored.
+Both functions take points ``[N, 3]`` (world, metres: samples of the obstacle surfaces),
+the grid's minimum corner ``origin [3]``, ``shape (nx, ny, nz)``, ``voxel_size`` and
+``band`` (metres), and return ``(dist [nx, ny, nz] float32 metres, in_band [nx, ny, nz]
+bool, box)``: ``dist`` is the distance from each voxel centre to the nearest *site* where
+below ``band`` (``in_band``), else ``band``; ``box = (lo, hi)`` voxel index bounds that
+contain every ``in_band`` voxel. Points outside the grid (and NaN rows) are ignored.
 
-- :func:`edt_band` (CPU default): exact distance from each voxel centre to the nearest
-  *occupied voxel centre* (what ``scipy.ndimage.distance_transform_edt`` computes),
-  by three separable 1-D passes of a windowed min-plus with ``s^2`` (Felzenszwalb's
-  decomposition, truncated at ``R = floor(band / voxel)`` per axis, which is exact for
-  every squared distance ``<= R^2``), on small integers (uint8 while ``R <= 11``).
-  Versus the sensed surface the error is below ``sqrt(3)/2`` voxel (each occupied centre
-  lies within that of a surface point in its voxel, and vice versa).
-- :func:`splat_band` (CUDA default): exact distance to *sub-voxel sites* (the mean of
-  the points in each occupied voxel): every site min-scatters its distance to the voxel
-  centres in a ball of radius ``band / voxel + sqrt(3)/2``. ``O(sites * band^3)``
-  work, which a GPU does in parallel; on one CPU core it is slower than ``edt_band``.
+Sites: each occupied voxel keeps one surface sample, the input point nearest to its
+centre (:func:`voxel_sites`; ties go to the earlier point). The sites are real samples
+of the surface, so the distance is measured to the surface, not to voxel centres: with
+samples denser than a voxel it is within a few millimetres of the true distance to a
+sampled surface (``benchmarks/bench_esdf.py`` measures it), slightly long (never short)
+by the gap between the nearest site and the true foot point.
+
+- :func:`edt_band` (CPU default): a *feature transform*. Three separable 1-D passes of a
+  windowed min-plus (Felzenszwalb's decomposition, truncated at the band) find for each
+  voxel the nearest occupied voxel *centre*, carrying that voxel's offset packed into the
+  low bits of the same integer (``key = d^2 * 2^(3b) + offset codes``: one ``minimum``
+  updates distance and feature together, ties resolve to the smallest code). The
+  distance is then measured to that voxel's site, and to the sites of the features of the
+  6 face neighbours (one propagation step, as in jump flooding), the smallest kept.
+  Versus the exact distance to the sites (:func:`splat_band`) this is never shorter and
+  equal for all but a small fraction of voxels, off by at most millimetres there (tests).
+- :func:`splat_band` (CUDA default): the exact distance to the sites: every site
+  min-scatters its distance to the voxel centres in a ball of radius
+  ``band / voxel + sqrt(3)/2``. ``O(sites * band^3)`` work, which a GPU does in parallel;
+  on one CPU core it is slower than ``edt_band``.
 """
 
 from __future__ import annotations
@@ -28,7 +38,9 @@ import torch
 
 from nudge._consts import build_constants
 
-__all__ = ["edt_band", "splat_band", "voxelize"]
+__all__ = ["edt_band", "splat_band", "voxel_sites", "voxelize"]
+
+_NO_SITE = 2**62  # key of a voxel without a site
 
 
 def voxelize(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, int], voxel_size: float):
@@ -48,30 +60,101 @@ def voxelize(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, 
     return torch.where(keep, flat, nx * ny * nz), u, ijk, keep
 
 
-def _window_min(g: torch.Tensor, dim: int, R: int, tmp: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
-    """``out = min_{|s| <= R} g[.. + s ..] + s^2`` along ``dim`` (``g`` padded by R there)."""
+def voxel_sites(flat: torch.Tensor, u: torch.Tensor, ijk: torch.Tensor, n: int) -> torch.Tensor:
+    """Each voxel's site: ``[n + 1]`` int64, the index of the point (rows of ``u``) nearest
+    to the voxel's centre, or ``N`` (one past the last point) for a voxel without points
+    (row ``n``: the spare slot of out-of-grid rows, always ``N``).
+
+    ``flat [N]`` voxel of each point (``n`` = none), ``u [N, 3]`` voxel coordinates,
+    ``ijk [N, 3]`` voxel indices. Ties in distance go to the earlier point.
+    """
+    N = flat.shape[0]
+    r = u.nan_to_num(0.0) - ijk.to(u.dtype) - 0.5
+    d2 = (r * r).sum(-1)  # <= 3/4 (voxel units) inside a voxel
+    key = (d2 * 2**20).to(torch.int64).mul_(2**33).add_(torch.arange(N, device=flat.device))
+    best = torch.full((n + 1,), _NO_SITE, dtype=torch.int64, device=flat.device)
+    best.scatter_reduce_(0, flat, key, "amin")
+    best[n] = _NO_SITE
+    return torch.where(best < _NO_SITE, best & (2**33 - 1), N)
+
+
+def _window_min_key(g: torch.Tensor, dim: int, R: int, d_step: int, c_step: int, tmp: torch.Tensor,
+                    out: torch.Tensor) -> torch.Tensor:
+    """``out = min_{|s| <= R} g[.. + s ..] + s^2 * d_step + s * c_step`` along ``dim`` (``g``
+    padded by R there): the squared distance and the offset code move in one key
+    (``c_step = 0``: the code is not changed, two shifts share one add)."""
     n = g.shape[dim] - 2 * R
     out.copy_(g.narrow(dim, R, n))
     for s in range(1, R + 1):
-        torch.minimum(g.narrow(dim, R - s, n), g.narrow(dim, R + s, n), out=tmp)
-        tmp += s * s
+        if c_step:
+            torch.add(g.narrow(dim, R + s, n), s * s * d_step + s * c_step, out=tmp)
+            torch.minimum(out, tmp, out=out)
+            torch.add(g.narrow(dim, R - s, n), s * s * d_step - s * c_step, out=tmp)
+        else:
+            torch.minimum(g.narrow(dim, R - s, n), g.narrow(dim, R + s, n), out=tmp)
+            tmp += s * s * d_step
         torch.minimum(out, tmp, out=out)
     return out
 
 
+def _nearest_centres(occ: torch.Tensor, R: int, cap: int) -> tuple[tuple, torch.Tensor]:
+    """The voxels of ``occ [bx, by, bz]`` (bool) with an occupied centre at squared distance
+    ``< cap`` (voxel units), and the offset to their nearest one: ``((cx, cy, cz) [V]
+    int32 each, off [V, 3] int32)``.
+
+    Keys ``d^2 << 2b | (ox + R) << b | (oy + R)``: pass 1 (x) and 2 (y) move the code of
+    their axis with the distance, pass 3 (z) only the distance; ``oz`` is recovered from
+    ``oz^2 = d^2 - ox^2 - oy^2`` and the occupancy (``+|oz|`` where occupied, else ``-|oz|``).
+    Ties between equally near centres go to the smaller key (fixed, so equal inputs give
+    equal outputs).
+    """
+    bx, by, bz = occ.shape
+    dev = occ.device
+    b = max(1, (2 * R).bit_length())
+    d_step = 1 << (2 * b)
+    dt = torch.int16 if 2 * cap * d_step < 2**15 else torch.int32
+    base = (R << b) | R  # offset (0, 0)
+    empty = cap * d_step + base
+    g = torch.full((bx + 2 * R, by, bz), empty, dtype=dt, device=dev)
+    g[R:R + bx].masked_fill_(occ, base)
+    a = torch.empty((bx, by, bz), dtype=dt, device=dev)
+    tmp = torch.empty_like(a)
+    _window_min_key(g, 0, R, d_step, 1 << b, tmp, a)
+    g = torch.full((bx, by + 2 * R, bz), empty, dtype=dt, device=dev)
+    g[:, R:R + by] = a
+    _window_min_key(g, 1, R, d_step, 1, tmp, a)
+    gt = torch.full((bz + 2 * R, bx, by), empty, dtype=dt, device=dev)  # z on the slow axis
+    gt[R:R + bz] = a.permute(2, 0, 1)
+    at = torch.empty((bz, bx, by), dtype=dt, device=dev)
+    _window_min_key(gt, 0, R, d_step, 0, torch.empty_like(at), at)
+    key = at.permute(1, 2, 0)
+    ijk = (key < cap * d_step).nonzero()  # [V, 3] voxels with an occupied centre in the band
+    k = key[ijk[:, 0], ijk[:, 1], ijk[:, 2]].to(torch.int32)
+    m = (1 << b) - 1
+    ox, oy = ((k >> b) & m) - R, (k & m) - R
+    oz = ((k >> (2 * b)) - ox * ox - oy * oy).to(torch.float32).sqrt_().round_().to(torch.int32)
+    cx, cy, cz = ijk.to(torch.int32).unbind(1)
+    cand = (cx * by + cy) * bz + cz
+    hi = cz + oz < bz
+    up = hi & occ.reshape(-1)[torch.where(hi, cand + ox * (by * bz) + oy * bz + oz, 0)]
+    return (cx, cy, cz), torch.stack((ox, oy, torch.where(up, oz, -oz)), -1)
+
+
 def edt_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, int], voxel_size: float,
              band: float) -> tuple[torch.Tensor, torch.Tensor, tuple]:
-    """Band-limited exact EDT to occupied voxel centres (module doc)."""
+    """Band-limited distance to the sites by a feature transform (module doc)."""
     dev = points.device
     Rb = band / voxel_size
-    R = int(math.floor(Rb + 1e-9))
-    cap = int(math.floor(Rb * Rb + 1e-9)) + 1  # squared distances >= cap are beyond the band
-    if R < 1:
+    if Rb < 1 - 1e-9:
         raise ValueError(f"band {band} m must be at least one voxel ({voxel_size} m)")
-    if 2 * cap > 32767:
-        raise ValueError(f"band {band} m is {Rb:.0f} voxels; at most 127 voxels are supported")
-    dt = torch.uint8 if 2 * cap <= 255 else torch.int16
-    _, _, ijk, keep = voxelize(points, origin, shape, voxel_size)
+    # A site lies within sqrt(3)/2 voxel of its voxel's centre: every voxel whose nearest
+    # site is in the band has an occupied centre within Rb + sqrt(3)/2.
+    Rc = Rb + math.sqrt(3.0) / 2
+    R = int(math.floor(Rc + 1e-9))
+    if R > 127:
+        raise ValueError(f"band {band} m is {Rb:.0f} voxels; at most 126 voxels are supported")
+    cap = int(math.floor(Rc * Rc + 1e-9)) + 1
+    flat, u, ijk, keep = voxelize(points, origin, shape, voxel_size)
     dist = torch.full(shape, band, dtype=torch.float32, device=dev)
     in_band = torch.zeros(shape, dtype=torch.bool, device=dev)
     if not bool(keep.any()):
@@ -81,36 +164,37 @@ def edt_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, 
     lo = (torch.where(keep[:, None], ijk, n).amin(0) - R).clamp_(min=0)
     hi = torch.minimum(torch.where(keep[:, None], ijk, -1).amax(0) + R + 1, n)
     (x0, y0, z0), (x1, y1, z1) = lo.tolist(), hi.tolist()
-    local = ijk - lo
     bx, by, bz = x1 - x0, y1 - y0, z1 - z0
-    lflat = torch.where(keep, (local[:, 0] * by + local[:, 1]) * bz + local[:, 2], -1)
-    d2 = _edt_box(lflat, (bx, by, bz), R, cap, dt)
-    in_band[x0:x1, y0:y1, z0:z1] = d2 < cap
-    dist[x0:x1, y0:y1, z0:z1] = d2.to(torch.float32).sqrt_().mul_(voxel_size).clamp_max_(band)
+    nb = bx * by * bz
+    local = ijk - lo
+    lflat = torch.where(keep, (local[:, 0] * by + local[:, 1]) * bz + local[:, 2], nb)
+    site_of = voxel_sites(lflat, u, ijk, nb)  # [nb + 1] point index, N = none
+    (cx, cy, cz), off = _nearest_centres((site_of[:nb] < u.shape[0]).view(bx, by, bz), R, cap)
+    cand = (cx * by + cy) * bz + cz
+    sflat = cand + off[:, 0] * (by * bz) + off[:, 1] * bz + off[:, 2]
+    # Site coordinates (voxel units, global), component-major, +inf for "none" (column N).
+    sxyz = torch.cat((u.T, torch.full((3, 1), float("inf"), device=dev)), 1)
+    sx, sy, sz = (c.index_select(0, site_of) for c in sxyz)  # [nb + 1] per voxel
+    px, py, pz = ((c + o).to(torch.float32).add_(0.5) for c, o in ((cx, x0), (cy, y0), (cz, z0)))
+
+    def d2_to(f: torch.Tensor) -> torch.Tensor:
+        d = (px - sx.index_select(0, f)).square_()
+        d += (py - sy.index_select(0, f)).square_()
+        return d.add_((pz - sz.index_select(0, f)).square_())
+
+    d2 = d2_to(sflat)
+    # One propagation step: the features of the 6 face neighbours (where they have one).
+    feat = torch.full((nb + 1,), nb, dtype=torch.int32, device=dev)
+    feat[cand] = sflat
+    for step, coord, size in ((by * bz, cx, bx), (bz, cy, by), (1, cz, bz)):
+        for sgn in (-1, 1):
+            ok = (coord > 0) if sgn < 0 else (coord < size - 1)
+            torch.minimum(d2, d2_to(feat.index_select(0, torch.where(ok, cand + sgn * step, nb))), out=d2)
+    bflat = torch.full((nb,), band, dtype=torch.float32, device=dev)
+    bflat[cand] = d2.sqrt_().mul_(voxel_size).clamp_max_(band)
+    dist[x0:x1, y0:y1, z0:z1] = bflat.view(bx, by, bz)
+    in_band[x0:x1, y0:y1, z0:z1] = (bflat < band).view(bx, by, bz)
     return dist, in_band, ((x0, y0, z0), (x1, y1, z1))
-
-
-def _edt_box(flat: torch.Tensor, shape: tuple[int, int, int], R: int, cap: int, dt: torch.dtype) -> torch.Tensor:
-    """Windowed squared EDT ``[nx, ny, nz]`` of the sites at ``flat`` (-1 = none), capped at ``cap``."""
-    dev = flat.device
-    nx, ny, nz = shape
-    # Pass 1 along x on the occupancy (0 at occupied centres, cap elsewhere), padded in x.
-    gf = torch.full(((nx + 2 * R) * ny * nz + 1,), cap, dtype=dt, device=dev)  # + spare slot
-    gf.index_fill_(0, torch.where(flat >= 0, flat + R * ny * nz, gf.numel() - 1), 0)
-    g = gf[:-1].view(nx + 2 * R, ny, nz)
-    a = torch.empty((nx, ny, nz), dtype=dt, device=dev)
-    tmp = torch.empty_like(a)
-    _window_min(g, 0, R, tmp, a)
-    # Pass 2 along y.
-    g = torch.full((nx, ny + 2 * R, nz), cap, dtype=dt, device=dev)
-    g[:, R:R + ny] = a
-    _window_min(g, 1, R, tmp, a)
-    # Pass 3 along z: on a [nz, nx, ny] layout (the innermost axis is the slow one).
-    gt = torch.full((nz + 2 * R, nx, ny), cap, dtype=dt, device=dev)
-    gt[R:R + nz] = a.permute(2, 0, 1)
-    at = torch.empty((nz, nx, ny), dtype=dt, device=dev)
-    _window_min(gt, 0, R, torch.empty_like(at), at)
-    return at.permute(1, 2, 0)
 
 
 @functools.lru_cache(maxsize=16)
@@ -129,26 +213,23 @@ def _stencil(radius: float, device: torch.device) -> tuple[torch.Tensor, torch.T
 
 def splat_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, int], voxel_size: float,
                band: float) -> tuple[torch.Tensor, torch.Tensor, tuple]:
-    """Exact distance to sub-voxel sites within the band, by min-scatter (module doc)."""
+    """Exact distance to the sites within the band, by min-scatter (module doc)."""
     dev = points.device
     nx, ny, nz = shape
     vs = float(voxel_size)
     R = band / vs + math.sqrt(3.0) / 2
     Ri = int(math.ceil(R))
     px, py, pz = nx + 2 * Ri, ny + 2 * Ri, nz + 2 * Ri  # padded: stencil targets never wrap
-    _, u, ijk, keep = voxelize(points, origin, shape, vs)
-    pflat = ((ijk[:, 0] + Ri) * py + (ijk[:, 1] + Ri)) * pz + (ijk[:, 2] + Ri)
-    pflat = torch.where(keep, pflat, px * py * pz)  # spare row
-    acc = torch.zeros(px * py * pz + 1, 4, device=dev)
-    acc.index_add_(0, pflat, torch.cat((u.nan_to_num(0.0), torch.ones_like(u[:, :1])), 1))
-    occ = acc[:-1, 3].nonzero().squeeze(-1)
+    flat, u, ijk, keep = voxelize(points, origin, shape, vs)
+    site_of = voxel_sites(flat, u, ijk, nx * ny * nz)
+    occ = (site_of[:-1] < u.shape[0]).nonzero().squeeze(-1)
     if occ.numel() == 0:
         return (torch.full(shape, band, dtype=torch.float32, device=dev),
                 torch.zeros(shape, dtype=torch.bool, device=dev), ((0, 0, 0), (0, 0, 0)))
-    a = acc[occ]
-    site = a[:, :3] / a[:, 3:]  # mean position of the voxel's points, voxel units
-    cell = site.floor().clamp_(torch.zeros(3, device=dev), torch.tensor(shape, device=dev) - 1.0)
-    delta = (cell + 0.5) - site  # voxel centre - site, [M, 3]
+    site = u[site_of[occ]]  # voxel units
+    cell = torch.stack((occ // (ny * nz), (occ // nz) % ny, occ % nz), -1)
+    delta = (cell.to(torch.float32) + 0.5) - site  # voxel centre - site, [M, 3]
+    pocc = ((cell[:, 0] + Ri) * py + (cell[:, 1] + Ri)) * pz + (cell[:, 2] + Ri)
     off_i, off_f = _stencil(R, dev)
     off_flat = (off_i[:, 0] * py + off_i[:, 1]) * pz + off_i[:, 2]
     # |o + delta|^2 = |o|^2 + 2 o.delta + |delta|^2   ([M, K], voxel units squared)
@@ -156,7 +237,7 @@ def splat_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int
     d2 += (delta * delta).sum(-1, keepdim=True)
     b2 = (band / vs) ** 2
     out = torch.full((px * py * pz,), b2, device=dev)
-    out.scatter_reduce_(0, (occ[:, None] + off_flat).reshape(-1), d2.reshape(-1), "amin", include_self=True)
+    out.scatter_reduce_(0, (pocc[:, None] + off_flat).reshape(-1), d2.reshape(-1), "amin", include_self=True)
     d2g = out.view(px, py, pz)[Ri:Ri + nx, Ri:Ri + ny, Ri:Ri + nz]
     in_band = d2g < b2
     dist = d2g.clamp_min(0).sqrt().mul_(vs).clamp_max_(band)

@@ -9,18 +9,25 @@ Construction (:meth:`VoxelESDF.from_points`, :meth:`VoxelESDF.from_depth`):
 
 1. *Occupancy.* Every input point inside the grid marks its voxel occupied (points
    outside the grid, NaN rows and dropped pixels are ignored).
-2. *Unsigned distance, exact within the band* (:mod:`nudge.world.distance_transform`).
-   ``method="edt"`` (CPU default): the exact distance from each voxel centre to the
-   nearest occupied voxel centre, by separable passes truncated at ``band`` (below
-   ``sqrt(3)/2`` voxel from the sensed surface). ``method="splat"`` (CUDA default): the
-   exact distance to sub-voxel sites (each occupied voxel's mean point), min-scattered
-   over a ball of voxel offsets. Voxels farther than ``band`` hold ``band``.
+2. *Unsigned distance to the sensed surface, within the band*
+   (:mod:`nudge.world.distance_transform`). Each occupied voxel keeps one *site*: the
+   input point nearest to its centre, a real sample of the surface. The distance at a
+   voxel centre is measured to the nearest site, so it is unbiased to within the spacing
+   of the samples (not to the voxel centres as a plain EDT of the occupancy would be, which
+   reads obstacles up to a voxel too near). ``method="edt"`` (CPU default): a feature
+   transform by separable passes (the nearest occupied centre, then its site and its
+   face neighbours' sites); ``method="splat"`` (CUDA default): the exact distance to the
+   sites by min-scatter. Voxels farther than ``band`` hold ``band``.
 3. *Sign.* ``from_depth``: a band voxel is *inside* (negative) when at least one camera
    sees it behind its observed surface and no camera sees it in front of its surface
-   (space carving along camera rays; pixels that are invalid or masked say nothing).
-   ``from_points`` (no viewpoint): sign is unknown, points are treated as the surface of
-   thin obstacles, ``phi = d - voxel_size / 2`` inside the band (so ``>= -voxel_size / 2``)
-   and ``+band`` beyond it.
+   (space carving along camera rays; pixels that are invalid or masked say nothing);
+   inside, ``phi`` is minus the distance to the nearest site. ``from_points`` (no
+   viewpoint): the sign is unknown and the points are taken as the surface of thin
+   obstacles: ``phi = d >= 0``, zero on the samples (a closed surface's interior reads
+   its positive distance to the surface: give depth frames where that matters).
+4. *Margin* (``margin``, metres, default 0): subtracted from every value in the band, an
+   explicit conservative map (obstacles read ``margin`` nearer). The default map has no
+   hidden bias; ``benchmarks/bench_esdf.py`` measures its error against analytic shapes.
 
 Truncation: ``|phi|`` is exact (to the occupied centres / sites) where below ``band``;
 beyond it the field is ``+band`` with zero gradient -- including the deep interior of obstacles more
@@ -100,6 +107,14 @@ def _check_stamp(stamp: object, name: str = "stamp") -> float | None:
     if isinstance(stamp, bool) or not isinstance(stamp, numbers.Real) or not math.isfinite(float(stamp)):
         raise ValueError(f"{name} must be a finite number of seconds or None, got {stamp!r}")
     return float(stamp)
+
+
+def _check_margin(margin: object, band: float) -> float:
+    """``margin`` (metres) as a float in ``[0, band)``, or ``ValueError``."""
+    if isinstance(margin, bool) or not isinstance(margin, numbers.Real) or not (
+            math.isfinite(float(margin)) and 0 <= float(margin) < float(band)):
+        raise ValueError(f"margin must be a finite number of metres in [0, band={band}), got {margin!r}")
+    return float(margin)
 
 
 def grid_shape(
@@ -273,11 +288,11 @@ class VoxelESDF:
     def from_points(cls, points: torch.Tensor, origin: Sequence[float], shape: Sequence[int] | None = None,
                     voxel_size: float = 0.02, *, extent: Sequence[float] | None = None, band: float = 0.10,
                     stamp: float | None = None, max_voxels: int = DEFAULT_MAX_VOXELS, method: str = "auto",
-                    device: torch.device | str | None = None) -> VoxelESDF:
+                    device: torch.device | str | None = None, margin: float = 0.0) -> VoxelESDF:
         """ESDF of a point cloud ``points [N, 3]`` (world, metres; N may be 0).
 
-        Sign: ``phi = d - voxel_size / 2`` (module doc, step 3). Give ``shape`` or
-        ``extent`` (metres, rounded up to whole voxels).
+        Sign: none, ``phi = d - margin`` within the band (module doc, steps 3 and 4). Give
+        ``shape`` or ``extent`` (metres, rounded up to whole voxels).
         """
         shp = grid_shape(shape, extent, voxel_size, max_voxels)
         origin = _check_origin(origin)
@@ -288,7 +303,8 @@ class VoxelESDF:
             pts = pts.to(device)
         org = torch.tensor([float(x) for x in origin], dtype=torch.float64)
         dist, in_band, _ = _distance(method, pts, org, shp, voxel_size, band)
-        phi = torch.where(in_band, dist - 0.5 * voxel_size, band)
+        m = _check_margin(margin, band)
+        phi = dist.sub_(m).masked_fill_(~in_band, band) if m else dist
         return cls._trusted(phi, origin, voxel_size, band, stamp)
 
     @classmethod
@@ -296,12 +312,13 @@ class VoxelESDF:
                    voxel_size: float = 0.02, *, extent: Sequence[float] | None = None, band: float = 0.10,
                    depth_filter=None, robot=None, q=None, T_world_base=None, self_margin: float = 0.02,
                    stride: int | str = "auto", max_voxels: int = DEFAULT_MAX_VOXELS, method: str = "auto",
-                   device: torch.device | str | None = None) -> VoxelESDF:
+                   device: torch.device | str | None = None, margin: float = 0.0) -> VoxelESDF:
         """ESDF of one or several :class:`~nudge.world.perception.DepthFrame` (module doc).
 
         Depth is filtered (``depth_filter``, a :class:`~nudge.world.perception.DepthFilter`),
         masked pixels dropped, and with ``robot`` and ``q`` points inside the robot's
         spheres (+``self_margin``) removed. ``stamp`` is the newest frame's capture time.
+        ``margin`` (metres): subtracted within the band (module doc, step 4).
         """
         from nudge.world.perception import (
             DepthFilter,
@@ -316,6 +333,7 @@ class VoxelESDF:
         shp = grid_shape(shape, extent, voxel_size, max_voxels)
         origin = _check_origin(origin)
         flt = depth_filter or DepthFilter()
+        m = _check_margin(margin, band)
         lo = [float(x) for x in origin]
         pts, valid = frames_to_points(frames, flt, stride=stride, voxel_size=voxel_size, robot=robot, q=q,
                                       T_world_base=T_world_base, self_margin=self_margin, device=device,
@@ -324,6 +342,8 @@ class VoxelESDF:
         dist, in_band, box = _distance(method, pts, org, shp, voxel_size, band)
         ins = carve_sign(in_band, org, voxel_size, frames, valid, box).T  # [3, M] inside voxels
         dist.index_put_(tuple(ins), -dist[tuple(ins)])
+        if m:
+            dist.sub_(m).masked_fill_(~in_band, band)
         stamps = [f.stamp for f in frames if f.stamp is not None]
         return cls._trusted(dist, origin, voxel_size, band, max(stamps) if stamps else None,
                             min(stamps) if stamps else None)
