@@ -18,7 +18,8 @@ from nudge.world.render import look_at, render_depth
 from nudge.world.service import DepthSender, EsdfClient, EsdfServer, LiveWorld, Snapshot
 from nudge.world.surface import Patch
 from nudge.world.voxel import VoxelESDF
+from nudge.world.incremental import IncrementalESDF
 
 __all__ = ["SDF", "EmptyWorld", "Primitive", "Patch", "Sphere", "Box", "Capsule", "Cylinder", "HalfSpace",
-    "Union", "Transform", "VoxelESDF", "PinholeIntrinsics", "DepthFilter", "DepthFrame", "depth_to_points",
+    "Union", "Transform", "VoxelESDF", "IncrementalESDF", "PinholeIntrinsics", "DepthFilter", "DepthFrame", "depth_to_points",
     "self_filter", "EsdfServer", "EsdfClient", "DepthSender", "LiveWorld", "Snapshot", "look_at", "render_depth"]

@@ -7,6 +7,13 @@ bool, box)``: ``dist`` is the distance from each voxel centre to the nearest *si
 below ``band`` (``in_band``), else ``band``; ``box = (lo, hi)`` voxel index bounds that
 contain every ``in_band`` voxel. Points outside the grid (and NaN rows) are ignored.
 
+``region = (lo, hi)`` (voxel index bounds, optional) restricts the work to that box: only
+the points inside it count and only its voxels are computed (``band`` elsewhere). A voxel
+whose value depends only on sites within ``reach(band / voxel_size)`` voxels along each axis
+then holds exactly the value of the whole-grid transform wherever it lies at least
+:func:`reach` voxels inside the region (same inputs, same arithmetic): the incremental
+update (:mod:`nudge.world.incremental`) rests on it.
+
 Sites: each occupied voxel keeps one surface sample, the input point nearest to its
 centre (:func:`voxel_sites`; ties go to the earlier point). The sites are real samples
 of the surface, so the distance is measured to the surface, not to voxel centres: with
@@ -38,7 +45,23 @@ import torch
 
 from nudge._consts import build_constants
 
-__all__ = ["edt_band", "splat_band", "voxel_sites", "voxelize"]
+__all__ = ["edt_band", "reach", "splat_band", "voxel_sites", "voxelize"]
+
+
+def reach(band_voxels: float) -> int:
+    """How many voxels along an axis a site's influence reaches (both transforms): the
+    window ``floor(band + sqrt(3)/2)`` (a site lies within ``sqrt(3)/2`` of its voxel's
+    centre) plus one for the face-neighbour step of :func:`edt_band`."""
+    return int(math.floor(band_voxels + math.sqrt(3.0) / 2 + 1e-9)) + 1
+
+
+def _restrict(keep: torch.Tensor, ijk: torch.Tensor, region) -> torch.Tensor:
+    """``keep`` and'ed with "voxel index inside ``region = (lo, hi)``" (None: unchanged)."""
+    if region is None:
+        return keep
+    lo = torch.tensor(region[0], device=ijk.device)
+    hi = torch.tensor(region[1], device=ijk.device)
+    return keep & ((ijk >= lo) & (ijk < hi)).all(-1)
 
 _NO_SITE = 2**62  # key of a voxel without a site
 
@@ -141,7 +164,7 @@ def _nearest_centres(occ: torch.Tensor, R: int, cap: int) -> tuple[tuple, torch.
 
 
 def edt_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, int], voxel_size: float,
-             band: float) -> tuple[torch.Tensor, torch.Tensor, tuple]:
+             band: float, region=None) -> tuple[torch.Tensor, torch.Tensor, tuple]:
     """Band-limited distance to the sites by a feature transform (module doc)."""
     dev = points.device
     Rb = band / voxel_size
@@ -155,14 +178,16 @@ def edt_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, 
         raise ValueError(f"band {band} m is {Rb:.0f} voxels; at most 126 voxels are supported")
     cap = int(math.floor(Rc * Rc + 1e-9)) + 1
     flat, u, ijk, keep = voxelize(points, origin, shape, voxel_size)
+    keep = _restrict(keep, ijk, region)
     dist = torch.full(shape, band, dtype=torch.float32, device=dev)
     in_band = torch.zeros(shape, dtype=torch.bool, device=dev)
     if not bool(keep.any()):
         return dist, in_band, ((0, 0, 0), (0, 0, 0))
     # Work only on the sites' bounding box grown by R (the band cannot reach further).
-    n = torch.tensor(shape, device=dev)
-    lo = (torch.where(keep[:, None], ijk, n).amin(0) - R).clamp_(min=0)
-    hi = torch.minimum(torch.where(keep[:, None], ijk, -1).amax(0) + R + 1, n)
+    floor = torch.tensor((0, 0, 0) if region is None else region[0], device=dev)
+    ceil = torch.tensor(shape if region is None else region[1], device=dev)
+    lo = torch.maximum(torch.where(keep[:, None], ijk, ceil).amin(0) - R, floor)
+    hi = torch.minimum(torch.where(keep[:, None], ijk, -1).amax(0) + R + 1, ceil)
     (x0, y0, z0), (x1, y1, z1) = lo.tolist(), hi.tolist()
     bx, by, bz = x1 - x0, y1 - y0, z1 - z0
     nb = bx * by * bz
@@ -212,7 +237,7 @@ def _stencil(radius: float, device: torch.device) -> tuple[torch.Tensor, torch.T
 
 
 def splat_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, int], voxel_size: float,
-               band: float) -> tuple[torch.Tensor, torch.Tensor, tuple]:
+               band: float, region=None) -> tuple[torch.Tensor, torch.Tensor, tuple]:
     """Exact distance to the sites within the band, by min-scatter (module doc)."""
     dev = points.device
     nx, ny, nz = shape
@@ -221,6 +246,8 @@ def splat_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int
     Ri = int(math.ceil(R))
     px, py, pz = nx + 2 * Ri, ny + 2 * Ri, nz + 2 * Ri  # padded: stencil targets never wrap
     flat, u, ijk, keep = voxelize(points, origin, shape, vs)
+    if region is not None:
+        flat = torch.where(_restrict(keep, ijk, region), flat, nx * ny * nz)
     site_of = voxel_sites(flat, u, ijk, nx * ny * nz)
     occ = (site_of[:-1] < u.shape[0]).nonzero().squeeze(-1)
     if occ.numel() == 0:
@@ -241,4 +268,11 @@ def splat_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int
     d2g = out.view(px, py, pz)[Ri:Ri + nx, Ri:Ri + ny, Ri:Ri + nz]
     in_band = d2g < b2
     dist = d2g.clamp_min(0).sqrt().mul_(vs).clamp_max_(band)
+    if region is not None:  # only the region's voxels are computed
+        (x0, y0, z0), (x1, y1, z1) = region
+        out_d = torch.full(shape, band, dtype=torch.float32, device=dev)
+        out_b = torch.zeros(shape, dtype=torch.bool, device=dev)
+        out_d[x0:x1, y0:y1, z0:z1] = dist[x0:x1, y0:y1, z0:z1]
+        out_b[x0:x1, y0:y1, z0:z1] = in_band[x0:x1, y0:y1, z0:z1]
+        return out_d, out_b, tuple(region)
     return dist.contiguous(), in_band.contiguous(), ((0, 0, 0), shape)

@@ -154,14 +154,30 @@ def grid_shape(
     return shp  # type: ignore[return-value]
 
 
-def _distance(method: str, points, origin, shape, voxel_size, band):
+def _distance(method: str, points, origin, shape, voxel_size, band, region=None):
     if not (math.isfinite(float(band)) and 0 < band <= MAX_LENGTH):
         raise ValueError(f"band must be a finite number in (0, {MAX_LENGTH:g}] (metres), got {band!r}")
     if method == "auto":
         method = "splat" if points.device.type == "cuda" else "edt"
     if method not in ("edt", "splat"):
         raise ValueError(f"method must be 'auto', 'edt' or 'splat', got {method!r}")
-    return (edt_band if method == "edt" else splat_band)(points, origin, shape, voxel_size, band)
+    return (edt_band if method == "edt" else splat_band)(points, origin, shape, voxel_size, band, region)
+
+
+def signed_from_frames(frames, pts, masks, origin: torch.Tensor, shape, voxel_size: float, band: float,
+                       method: str, margin: float, region=None) -> torch.Tensor:
+    """Steps 2-4 of the module doc for the points ``pts [N, 3]`` of ``frames`` (their
+    ``masks`` from :func:`~nudge.world.perception.frames_to_points`): the signed grid
+    ``[nx, ny, nz]`` float32, computed within ``region`` only (``band`` elsewhere; see
+    :mod:`nudge.world.distance_transform` for what stays exact)."""
+    from nudge.world.perception import carve_sign
+
+    dist, in_band, box = _distance(method, pts, origin, shape, voxel_size, band, region)
+    ins = carve_sign(in_band, origin, voxel_size, frames, masks, box).T  # [3, M] inside voxels
+    dist.index_put_(tuple(ins), -dist[tuple(ins)])
+    if margin:
+        dist.sub_(margin).masked_fill_(~in_band, band)
+    return dist
 
 
 def _build_tables(values: torch.Tensor, origin: tuple[float, float, float], voxel_size: float, band: float,
@@ -320,12 +336,7 @@ class VoxelESDF:
         spheres (+``self_margin``) removed. ``stamp`` is the newest frame's capture time.
         ``margin`` (metres): subtracted within the band (module doc, step 4).
         """
-        from nudge.world.perception import (
-            DepthFilter,
-            DepthFrame,
-            carve_sign,
-            frames_to_points,
-        )
+        from nudge.world.perception import DepthFilter, DepthFrame, frames_to_points
 
         if isinstance(frames, DepthFrame):
             frames = [frames]
@@ -339,11 +350,7 @@ class VoxelESDF:
                                       T_world_base=T_world_base, self_margin=self_margin, device=device,
                                       box=(lo, [o + n * voxel_size for o, n in zip(lo, shp)]))
         org = torch.tensor([float(x) for x in origin], dtype=torch.float64)
-        dist, in_band, box = _distance(method, pts, org, shp, voxel_size, band)
-        ins = carve_sign(in_band, org, voxel_size, frames, valid, box).T  # [3, M] inside voxels
-        dist.index_put_(tuple(ins), -dist[tuple(ins)])
-        if m:
-            dist.sub_(m).masked_fill_(~in_band, band)
+        dist = signed_from_frames(frames, pts, valid, org, shp, voxel_size, band, method, m)
         stamps = [f.stamp for f in frames if f.stamp is not None]
         return cls._trusted(dist, origin, voxel_size, band, max(stamps) if stamps else None,
                             min(stamps) if stamps else None)

@@ -1,0 +1,201 @@
+"""Incremental ESDF: a live map that recomputes only where a new depth frame changed.
+
+:class:`IncrementalESDF` keeps the latest frame of every camera and the map built from
+them. ``update(frame)`` returns exactly the snapshot ``VoxelESDF.from_depth(latest frames,
+same arguments)`` would return (bit for bit; tested), but recomputes only a box of the
+grid around what changed:
+
+- *Changed pixels.* The new frame is compared pixel by pixel with the previous frame of
+  its camera: a pixel changed when its world point changed (depth, validity, masks, the
+  robot self-filter) or when what it says for carving changed (validity or depth).
+- *Distances.* A site influences voxels at most :func:`~nudge.world.distance_transform.reach`
+  voxels away along each axis, so every voxel whose distance can change lies in the box
+  ``D`` of the changed pixels' old and new points grown by that reach.
+- *Signs.* A voxel's sign depends on the pixel it projects to. For a pixel valid before and
+  after, only voxels between its old and new depth can flip; for a pixel that became
+  valid or invalid, any voxel on its ray. ``C`` is the box of those ray segments (plus one
+  voxel for the pixel's footprint).
+- The recomputed box is ``T = D u C`` (one axis-aligned box). The transform runs on ``T``
+  grown by the reach, with the points inside it (so ``T``'s values are exact), and ``T``
+  is written into a copy of the previous values.
+
+A camera whose pose, intrinsics, pixel stride or image size changed, or a first frame,
+rebuilds the whole grid. With a static camera and a small moving object the box is a
+small part of the grid; when the whole view changes (a moving camera), nothing is saved.
+:attr:`IncrementalESDF.last` reports what the last update recomputed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from nudge.world.distance_transform import reach
+from nudge.world.perception import DepthFilter, DepthFrame, _check_T, far_depth, frames_to_points
+from nudge.world.voxel import (
+    DEFAULT_MAX_VOXELS,
+    VoxelESDF,
+    _check_margin,
+    _check_origin,
+    grid_shape,
+    signed_from_frames,
+)
+
+__all__ = ["IncrementalESDF", "UpdateInfo"]
+
+
+@dataclass(frozen=True)
+class UpdateInfo:
+    """What one :meth:`IncrementalESDF.update` recomputed.
+
+    ``region``: voxel index bounds ``(lo, hi)`` written (``None``: nothing changed);
+    ``voxels``: how many voxels that box holds, ``fraction`` of the grid; ``full``: the
+    whole grid was rebuilt, with ``reason``.
+    """
+
+    region: tuple | None
+    voxels: int
+    fraction: float
+    full: bool
+    reason: str
+
+
+class IncrementalESDF:
+    """A map over a fixed grid from the latest depth frame of every camera (module doc).
+
+    Args: those of :meth:`VoxelESDF.from_depth` (``origin``, ``shape`` or ``extent``,
+    ``voxel_size``, ``band``, ``depth_filter``, ``robot`` / ``T_world_base`` /
+    ``self_margin`` for the self-filter at each frame's ``q``, ``stride``, ``method``,
+    ``margin``, ``max_voxels``, ``device``).
+    """
+
+    def __init__(self, origin: Sequence[float], shape: Sequence[int] | None = None, voxel_size: float = 0.02, *,
+                 extent: Sequence[float] | None = None, band: float = 0.10, depth_filter: DepthFilter | None = None,
+                 robot=None, T_world_base=None, self_margin: float = 0.02, stride: int | str = "auto",
+                 method: str = "auto", margin: float = 0.0, max_voxels: int = DEFAULT_MAX_VOXELS,
+                 device: torch.device | str | None = None) -> None:
+        self.shape = grid_shape(shape, extent, voxel_size, max_voxels)
+        self.origin = _check_origin(origin)
+        self.voxel_size = float(voxel_size)
+        if not (math.isfinite(float(band)) and band >= voxel_size):
+            raise ValueError(f"band must be a finite number of metres >= voxel_size, got {band!r}")
+        self.band = float(band)
+        self.margin = _check_margin(margin, band)
+        self.filter = depth_filter or DepthFilter()
+        self.robot, self.T_world_base, self.self_margin = robot, T_world_base, self_margin
+        self.stride, self.method, self.max_voxels, self.device = stride, method, max_voxels, device
+        self._org = torch.tensor(self.origin, dtype=torch.float64)
+        self._reach = reach(self.band / self.voxel_size)
+        self._frames: dict[str, DepthFrame] = {}
+        self._dense: dict[str, tuple[torch.Tensor, tuple]] = {}  # camera -> (points [h*w, 3], (z, valid, s))
+        self.map: VoxelESDF | None = None
+        self.last: UpdateInfo | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _box(self) -> tuple[list[float], list[float]]:
+        lo = list(self.origin)
+        return lo, [o + n * self.voxel_size for o, n in zip(lo, self.shape)]
+
+    def _points(self, frame: DepthFrame) -> tuple[torch.Tensor, tuple]:
+        pts, masks = frames_to_points([frame], self.filter, stride=self.stride, voxel_size=self.voxel_size,
+                                      robot=self.robot, T_world_base=self.T_world_base,
+                                      self_margin=self.self_margin, device=self.device, box=self._box())
+        return pts, masks[0]
+
+    def _voxel_box(self, P: torch.Tensor, grow: int):
+        """Voxel bounds ``(lo, hi)`` of the finite rows of ``P [N, 3]`` (world) grown by
+        ``grow`` and clipped to the grid, or None when no row is finite."""
+        P = P[torch.isfinite(P).all(-1)]
+        if P.shape[0] == 0:
+            return None
+        u = ((P.double() - self._org.to(P.device)) / self.voxel_size).floor()
+        lo = [max(0, int(v) - grow) for v in u.amin(0).tolist()]
+        hi = [min(n, int(v) + 1 + grow) for v, n in zip(u.amax(0).tolist(), self.shape)]
+        return None if any(a >= b for a, b in zip(lo, hi)) else (lo, hi)
+
+    def _ray_segments(self, frame: DepthFrame, z0: torch.Tensor, z1: torch.Tensor, stride: int,
+                      pix: torch.Tensor) -> torch.Tensor:
+        """World points ``[2M, 3]`` at depths ``z0``, ``z1`` along the rays of the strided
+        pixels ``pix`` (flat indices)."""
+        K = frame.intrinsics
+        T = _check_T(frame.T_world_camera).to(z0.device, torch.float64)
+        w = len(range(0, K.width, stride))
+        v, u = (pix // w).double() * stride, (pix % w).double() * stride
+        ray = torch.stack(((u - K.cx) / K.fx, (v - K.cy) / K.fy, torch.ones_like(u)), -1)
+        P = torch.cat((ray * z0.double()[:, None], ray * z1.double()[:, None]))
+        return P @ T[:3, :3].T + T[:3, 3]
+
+    def _changed_region(self, old: DepthFrame, new: DepthFrame, P_old, m_old, P_new, m_new):
+        """``(lo, hi)`` voxel bounds to recompute, None (nothing changed), or "full"."""
+        (z_o, v_o, s_o), (z_n, v_n, s_n) = m_old, m_new
+        same_camera = (old.intrinsics == new.intrinsics and s_o == s_n and z_o.shape == z_n.shape
+                       and torch.equal(_check_T(old.T_world_camera), _check_T(new.T_world_camera)))
+        if not same_camera:
+            return "full"
+        moved = ~((P_old == P_new) | (P_old.isnan() & P_new.isnan())).all(-1)  # [h*w] world point changed
+        zo, zn = z_o.reshape(-1).to(torch.float32), z_n.reshape(-1).to(torch.float32)
+        vo, vn = v_o.reshape(-1), v_n.reshape(-1)
+        carve = (vo != vn) | (vo & (zo != zn))  # what the pixel says for carving changed
+        boxes = []
+        if bool(moved.any()):
+            boxes.append(self._voxel_box(torch.cat((P_old[moved], P_new[moved])), self._reach))
+        if bool(carve.any()):
+            both = vo & vn
+            lo_z, hi_z = torch.minimum(zo, zn), torch.maximum(zo, zn)
+            near = torch.full_like(zo, self.filter.min_depth)
+            far = torch.full_like(zo, max(self.filter.min_depth, min(self.filter.max_depth,
+                                                                      far_depth(new.T_world_camera, *self._box()))))
+            z0 = torch.where(both, lo_z, near)[carve]
+            z1 = torch.where(both, hi_z, far)[carve]
+            boxes.append(self._voxel_box(self._ray_segments(new, z0, z1, s_n, carve.nonzero().squeeze(-1)), 1))
+        boxes = [b for b in boxes if b is not None]
+        if not boxes:
+            return None
+        return ([min(b[0][a] for b in boxes) for a in range(3)], [max(b[1][a] for b in boxes) for a in range(3)])
+
+    # ------------------------------------------------------------------ update
+    def update(self, frame: DepthFrame) -> VoxelESDF:
+        """Fuse ``frame`` (it replaces its camera's previous frame) and return the new
+        snapshot (also :attr:`map`); :attr:`last` says what was recomputed."""
+        if not isinstance(frame, DepthFrame):
+            raise ValueError(f"frame must be a DepthFrame, got {type(frame).__name__}")
+        cam = frame.camera_id
+        P_new, m_new = self._points(frame)
+        if self.map is None:
+            region, why = "full", "first frame of the map"
+        elif cam not in self._frames:
+            region, why = "full", f"first frame of camera {cam!r}"
+        else:
+            region = self._changed_region(self._frames[cam], frame, *self._dense[cam], P_new, m_new)
+            why = f"camera {cam!r} moved or changed its image geometry"
+        self._frames[cam], self._dense[cam] = frame, (P_new, m_new)
+        frames = list(self._frames.values())
+        stamps = [f.stamp for f in frames if f.stamp is not None]
+        stamp, oldest = (max(stamps), min(stamps)) if stamps else (None, None)
+        n = self.shape[0] * self.shape[1] * self.shape[2]
+        if region is None:
+            values = self.map.values
+            self.last = UpdateInfo(None, 0, 0.0, False, "no pixel changed")
+        else:
+            pts = torch.cat([p for p, _ in self._dense.values()])
+            masks = [m for _, m in self._dense.values()]
+            if region == "full":
+                values = signed_from_frames(frames, pts, masks, self._org, self.shape, self.voxel_size, self.band,
+                                            self.method, self.margin)
+                self.last = UpdateInfo(((0, 0, 0), self.shape), n, 1.0, True, why)
+            else:
+                lo, hi = region
+                R = self._reach
+                work = ([max(0, a - R) for a in lo], [min(s, b + R) for b, s in zip(hi, self.shape)])
+                sub = signed_from_frames(frames, pts, masks, self._org, self.shape, self.voxel_size, self.band,
+                                         self.method, self.margin, region=work)
+                values = self.map.values.clone()
+                T = tuple(slice(a, b) for a, b in zip(lo, hi))
+                values[T] = sub[T]
+                k = math.prod(b - a for a, b in zip(lo, hi))
+                self.last = UpdateInfo((tuple(lo), tuple(hi)), k, k / n, False, "changed pixels")
+        self.map = VoxelESDF._trusted(values, self.origin, self.voxel_size, self.band, stamp, oldest)
+        return self.map
