@@ -52,9 +52,10 @@ def main() -> int:
         return 1
     print(f"ESDF snapshot #{snap.seq}: {snap.world.shape} voxels, {1e3 * snap.age_s:.1f} ms after capture")
 
-    # The live map is just another SDF. It measures distance to occupied voxel centres
-    # (within sqrt(3)/2 voxel of the sensed surface): keep half a voxel more margin than
-    # with an exact SDF (d_safe 0.03 here, 0.02 in examples/pretrained_policy.py).
+    # The live map is just another SDF, unbiased on the faces the camera sees. This one
+    # camera sees the box from the side opposite the arm, so the faces the arm approaches
+    # are hidden: keep one centimetre more margin than with the exact box for them
+    # (d_safe 0.03 here, 0.02 in examples/pretrained_policy.py; docs/esdf.md).
     cost = nudge.CollisionCost(robot, world, d_safe=0.03)
     decoder = policy.decoder()
     noise = torch.randn(64, 16, 7, generator=torch.Generator().manual_seed(0))
