@@ -28,8 +28,9 @@ from nudge.world import Box, Cylinder, DepthFrame, PinholeIntrinsics, Sphere, Un
 from .report import machine_info, markdown_table
 
 __all__ = [
-    "BOXES", "GRIDS", "K", "SPHERES", "PkBaseline", "bench_args", "camera_frame", "machine_info",
-    "markdown_table", "one_box", "ray_cast", "camera_scene", "table_top", "time_call", "write_results",
+    "BOXES", "CAMERA_EYE", "CAMERA_TARGET", "GRIDS", "K", "SPHERES", "PkBaseline", "bench_args", "camera_frame",
+    "machine_info", "markdown_table", "one_box", "ray_cast", "ray_hit", "camera_scene", "table_top", "time_call",
+    "write_results",
 ]
 
 
@@ -95,35 +96,51 @@ GRIDS = {"1.6 x 1.6 x 1.2 m": ((-0.3, -0.8, -0.2), (1.6, 1.6, 1.2)),
          "2 x 2 x 1.5 m": ((-0.5, -1.0, -0.3), (2.0, 2.0, 1.5))}
 
 
-def camera_scene() -> Union:
-    """The depth camera's table-top as analytic SDFs (:data:`SPHERES` and :data:`BOXES`)."""
-    return Union([Sphere(center=c, radius=r) for c, r in SPHERES] + [Box(center=c, half_extents=h)
-                                                                      for c, h in BOXES])
+def camera_scene(spheres=None, boxes=None) -> Union:
+    """The depth camera's table-top as analytic SDFs (default :data:`SPHERES` and :data:`BOXES`)."""
+    spheres, boxes = SPHERES if spheres is None else spheres, BOXES if boxes is None else boxes
+    return Union([Sphere(center=c, radius=r) for c, r in spheres] + [Box(center=c, half_extents=h)
+                                                                      for c, h in boxes])
 
 
-def camera_frame(stamp: float = 0.0) -> DepthFrame:
-    """The benchmarks' 640x480 depth frame of :func:`camera_scene`, exactly ray-cast."""
-    T = look_at((1.4, 0.0, 0.9), (0.5, 0.0, 0.05))
-    return DepthFrame(torch.from_numpy(ray_cast(T.numpy())), K, T, stamp=stamp)
+CAMERA_EYE, CAMERA_TARGET = (1.4, 0.0, 0.9), (0.5, 0.0, 0.05)
 
 
-def ray_cast(T: np.ndarray) -> np.ndarray:
-    """Exact depth image (z in metres, 0 = no hit) of SPHERES and axis-aligned BOXES."""
+def camera_frame(stamp: float = 0.0, spheres=None, boxes=None) -> DepthFrame:
+    """The benchmarks' 640x480 depth frame of :func:`camera_scene`, exactly ray-cast
+    (``spheres`` / ``boxes``: another scene seen by the same camera, default
+    :data:`SPHERES` / :data:`BOXES`)."""
+    T = look_at(CAMERA_EYE, CAMERA_TARGET)
+    return DepthFrame(torch.from_numpy(ray_cast(T.numpy(), spheres, boxes)), K, T, stamp=stamp)
+
+
+def ray_cast(T: np.ndarray, spheres=None, boxes=None) -> np.ndarray:
+    """Exact depth image (z in metres, 0 = no hit) of ``spheres`` ``[(centre, radius)]``
+    and axis-aligned ``boxes`` ``[(centre, half extents)]`` (default :data:`SPHERES`,
+    :data:`BOXES`) seen by the camera ``T_world_camera`` with intrinsics :data:`K`."""
     u, v = np.meshgrid(np.arange(K.width), np.arange(K.height))
     d = np.stack(((u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones(u.shape)), -1) @ T[:3, :3].T
-    o, best = T[:3, 3], np.full(u.shape, np.inf)
-    for c, r in SPHERES:
+    best = ray_hit(T[:3, 3], d, spheres, boxes)
+    return np.where(np.isfinite(best), best, 0.0).astype(np.float32)
+
+
+def ray_hit(o: np.ndarray, d: np.ndarray, spheres=None, boxes=None) -> np.ndarray:
+    """First hit ``t`` (inf: none) of the rays ``o + t d`` (``o [3]``, ``d [..., 3]``,
+    ``t > 0``) with ``spheres`` and axis-aligned ``boxes`` (default :data:`SPHERES`, :data:`BOXES`)."""
+    spheres, boxes = SPHERES if spheres is None else spheres, BOXES if boxes is None else boxes
+    o, best = np.asarray(o, dtype=np.float64), np.full(d.shape[:-1], np.inf)
+    for c, r in spheres:
         oc = o - np.asarray(c)
         a, b, cc = (d * d).sum(-1), 2 * (d @ oc), oc @ oc - r * r
         disc = b * b - 4 * a * cc
         t = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
         best = np.minimum(best, np.where((disc >= 0) & (t > 0), t, np.inf))
-    for c, h in BOXES:
+    for c, h in boxes:
         with np.errstate(divide="ignore", invalid="ignore"):
             t1, t2 = (np.asarray(c) - h - o) / d, (np.asarray(c) + h - o) / d
         tmin, tmax = np.nanmax(np.minimum(t1, t2), -1), np.nanmin(np.maximum(t1, t2), -1)
         best = np.minimum(best, np.where((tmax >= tmin) & (tmin > 0), tmin, np.inf))
-    return np.where(np.isfinite(best), best, 0.0).astype(np.float32)
+    return best
 
 
 # ----------------------------------------------------------------------------- harness
