@@ -24,12 +24,13 @@ by the gap between the nearest site and the true foot point.
 - :func:`edt_band` (CPU default): a *feature transform*. Three separable 1-D passes of a
   windowed min-plus (Felzenszwalb's decomposition, truncated at the band) find for each
   voxel the nearest occupied voxel *centre*, carrying that voxel's offset packed into the
-  low bits of the same integer (``key = d^2 * 2^(3b) + offset codes``: one ``minimum``
-  updates distance and feature together, ties resolve to the smallest code). The
-  distance is then measured to that voxel's site, and to the sites of the features of the
-  6 face neighbours (one propagation step, as in jump flooding), the smallest kept.
-  Versus the exact distance to the sites (:func:`splat_band`) this is never shorter and
-  equal for all but a small fraction of voxels, off by at most millimetres there (tests).
+  low bits of the same integer (``key = d^2 * 2^(2b) + offset codes``: one ``minimum``
+  updates distance and feature together; ties resolve to the smallest key). The distance
+  is then measured to that voxel's site and to the sites of its 6 face neighbours, the
+  smallest kept (the nearest site often lies beside the nearest centre's voxel). Versus
+  the exact distance to the sites (:func:`splat_band`) this is never shorter, equal for
+  about 90 % of the band's voxels and longer by a fraction of a millimetre on average
+  (at most about half a voxel; tests).
 - :func:`splat_band` (CUDA default): the exact distance to the sites: every site
   min-scatters its distance to the voxel centres in a ball of radius
   ``band / voxel + sqrt(3)/2``. ``O(sites * band^3)`` work, which a GPU does in parallel;
@@ -103,20 +104,26 @@ def voxel_sites(flat: torch.Tensor, u: torch.Tensor, ijk: torch.Tensor, n: int) 
 
 def _window_min_key(g: torch.Tensor, dim: int, R: int, d_step: int, c_step: int, tmp: torch.Tensor,
                     out: torch.Tensor) -> torch.Tensor:
-    """``out = min_{|s| <= R} g[.. + s ..] + s^2 * d_step + s * c_step`` along ``dim`` (``g``
-    padded by R there): the squared distance and the offset code move in one key
-    (``c_step = 0``: the code is not changed, two shifts share one add)."""
+    """``out[i] = min_{|s| <= R} g[i + s] + s^2 * d_step + s * c_step`` along ``dim`` (``g``
+    padded by R there; modified): the squared distance and the offset code move in one key.
+
+    The code term is made symmetric by biasing: with ``h[j] = g[j] + j * c_step``,
+    ``g[i + s] + s * c_step = h[i + s] - i * c_step``, and ``- i * c_step`` is common to every
+    candidate of ``i``; so the two shifts ``+-s`` share one ``minimum`` and one add, and
+    the bias is taken off at the end (the caller picks a dtype that holds the biased keys)."""
     n = g.shape[dim] - 2 * R
+    if c_step:
+        shape = [1] * g.ndim
+        shape[dim] = -1
+        ramp = torch.arange(g.shape[dim], device=g.device, dtype=g.dtype).view(shape) * c_step
+        g += ramp
     out.copy_(g.narrow(dim, R, n))
     for s in range(1, R + 1):
-        if c_step:
-            torch.add(g.narrow(dim, R + s, n), s * s * d_step + s * c_step, out=tmp)
-            torch.minimum(out, tmp, out=out)
-            torch.add(g.narrow(dim, R - s, n), s * s * d_step - s * c_step, out=tmp)
-        else:
-            torch.minimum(g.narrow(dim, R - s, n), g.narrow(dim, R + s, n), out=tmp)
-            tmp += s * s * d_step
+        torch.minimum(g.narrow(dim, R - s, n), g.narrow(dim, R + s, n), out=tmp)
+        tmp += s * s * d_step
         torch.minimum(out, tmp, out=out)
+    if c_step:
+        out -= ramp.narrow(dim, R, n)
     return out
 
 
@@ -135,7 +142,9 @@ def _nearest_centres(occ: torch.Tensor, R: int, cap: int) -> tuple[tuple, torch.
     dev = occ.device
     b = max(1, (2 * R).bit_length())
     d_step = 1 << (2 * b)
-    dt = torch.int16 if 2 * cap * d_step < 2**15 else torch.int32
+    # Largest biased key: a candidate (cap + R^2) d_step + codes, plus the ramp of pass 1.
+    top = (cap + R * R + 1) * d_step + (max(bx, by) + 2 * R + 1) * (1 << b)
+    dt = torch.int16 if top < 2**15 else torch.int32
     base = (R << b) | R  # offset (0, 0)
     empty = cap * d_step + base
     g = torch.full((bx + 2 * R, by, bz), empty, dtype=dt, device=dev)
@@ -195,11 +204,14 @@ def edt_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, 
     lflat = torch.where(keep, (local[:, 0] * by + local[:, 1]) * bz + local[:, 2], nb)
     site_of = voxel_sites(lflat, u, ijk, nb)  # [nb + 1] point index, N = none
     (cx, cy, cz), off = _nearest_centres((site_of[:nb] < u.shape[0]).view(bx, by, bz), R, cap)
-    cand = (cx * by + cy) * bz + cz
-    sflat = cand + off[:, 0] * (by * bz) + off[:, 1] * bz + off[:, 2]
-    # Site coordinates (voxel units, global), component-major, +inf for "none" (column N).
-    sxyz = torch.cat((u.T, torch.full((3, 1), float("inf"), device=dev)), 1)
-    sx, sy, sz = (c.index_select(0, site_of) for c in sxyz)  # [nb + 1] per voxel
+    # Site coordinates (voxel units, global) on the box padded by one voxel of "no site"
+    # (+inf), component-major: the feature's neighbours need no bounds test.
+    sxyz = torch.cat((u.T, torch.full((3, 1), float("inf"), device=dev)), 1)  # column N: none
+    pad = torch.full((3, bx + 2, by + 2, bz + 2), float("inf"), device=dev)
+    pad[:, 1:-1, 1:-1, 1:-1] = sxyz.index_select(1, site_of[:nb]).view(3, bx, by, bz)
+    sx, sy, sz = pad.view(3, -1).unbind(0)
+    qy, qz = by + 2, bz + 2
+    fp = ((cx + off[:, 0] + 1) * qy + (cy + off[:, 1] + 1)) * qz + (cz + off[:, 2] + 1)  # feature, padded flat
     px, py, pz = ((c + o).to(torch.float32).add_(0.5) for c, o in ((cx, x0), (cy, y0), (cz, z0)))
 
     def d2_to(f: torch.Tensor) -> torch.Tensor:
@@ -207,14 +219,12 @@ def edt_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, 
         d += (py - sy.index_select(0, f)).square_()
         return d.add_((pz - sz.index_select(0, f)).square_())
 
-    d2 = d2_to(sflat)
-    # One propagation step: the features of the 6 face neighbours (where they have one).
-    feat = torch.full((nb + 1,), nb, dtype=torch.int32, device=dev)
-    feat[cand] = sflat
-    for step, coord, size in ((by * bz, cx, bx), (bz, cy, by), (1, cz, bz)):
-        for sgn in (-1, 1):
-            ok = (coord > 0) if sgn < 0 else (coord < size - 1)
-            torch.minimum(d2, d2_to(feat.index_select(0, torch.where(ok, cand + sgn * step, nb))), out=d2)
+    d2 = d2_to(fp)
+    # The sites of the feature voxel's 6 face neighbours: the nearest site is often in one.
+    for step in (qy * qz, qz, 1):
+        torch.minimum(d2, d2_to(fp + step), out=d2)
+        torch.minimum(d2, d2_to(fp - step), out=d2)
+    cand = (cx * by + cy) * bz + cz
     bflat = torch.full((nb,), band, dtype=torch.float32, device=dev)
     bflat[cand] = d2.sqrt_().mul_(voxel_size).clamp_max_(band)
     dist[x0:x1, y0:y1, z0:z1] = bflat.view(bx, by, bz)
