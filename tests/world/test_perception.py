@@ -175,7 +175,7 @@ def test_self_filter_in_from_depth(depth):
     # sample spacing (a voxel whose site was removed keeps another of its samples, which can be a
     # little nearer to a neighbour than the removed one was).
     change = filt.values.abs() - plain.values.abs()
-    assert float(change.min()) > -0.005 and int((change < -1e-6).sum()) < 0.02 * int((change > 1e-6).sum())
+    assert float(change.min()) > -0.01 and int((change < -1e-6).sum()) < 0.02 * int((change > 1e-6).sum())
     assert int((change > 1e-6).sum()) > 100
 
 

@@ -11,10 +11,10 @@ grid around what changed:
 - *Distances.* A site influences voxels at most :func:`~nudge.world.distance_transform.reach`
   voxels away along each axis, so every voxel whose distance can change lies in the box
   ``D`` of the changed pixels' old and new points grown by that reach.
-- *Signs.* A voxel's sign depends on the pixel it projects to. For a pixel valid before and
-  after, only voxels between its old and new depth can flip; for a pixel that became
-  valid or invalid, any voxel on its ray. ``C`` is the box of those ray segments (plus one
-  voxel for the pixel's footprint).
+- *Signs.* Only band voxels carry a sign, and a band voxel's sign depends on the pixel it
+  projects to. A voxel that is in the band now but was not before changed its distance
+  (it is in ``D``); so ``C``, the box of the previous map's band voxels that project onto
+  a pixel whose carving changed, holds every other voxel whose sign can flip.
 - The recomputed box is ``T = D u C`` (one axis-aligned box). The transform runs on ``T``
   grown by the reach, with the points inside it (so ``T``'s values are exact), and ``T``
   is written into a copy of the previous values.
@@ -34,7 +34,8 @@ from dataclasses import dataclass
 import torch
 
 from nudge.world.distance_transform import reach
-from nudge.world.perception import DepthFilter, DepthFrame, _check_T, far_depth, frames_to_points
+from nudge.world.perception import (DepthFilter, DepthFrame, _check_T, frames_to_points, project_to_pixels,
+                                    voxel_centres)
 from nudge.world.voxel import (
     DEFAULT_MAX_VOXELS,
     VoxelESDF,
@@ -116,18 +117,6 @@ class IncrementalESDF:
         hi = [min(n, int(v) + 1 + grow) for v, n in zip(u.amax(0).tolist(), self.shape)]
         return None if any(a >= b for a, b in zip(lo, hi)) else (lo, hi)
 
-    def _ray_segments(self, frame: DepthFrame, z0: torch.Tensor, z1: torch.Tensor, stride: int,
-                      pix: torch.Tensor) -> torch.Tensor:
-        """World points ``[2M, 3]`` at depths ``z0``, ``z1`` along the rays of the strided
-        pixels ``pix`` (flat indices)."""
-        K = frame.intrinsics
-        T = _check_T(frame.T_world_camera).to(z0.device, torch.float64)
-        w = len(range(0, K.width, stride))
-        v, u = (pix // w).double() * stride, (pix % w).double() * stride
-        ray = torch.stack(((u - K.cx) / K.fx, (v - K.cy) / K.fy, torch.ones_like(u)), -1)
-        P = torch.cat((ray * z0.double()[:, None], ray * z1.double()[:, None]))
-        return P @ T[:3, :3].T + T[:3, 3]
-
     def _changed_region(self, old: DepthFrame, new: DepthFrame, P_old, m_old, P_new, m_new):
         """``(lo, hi)`` voxel bounds to recompute, None (nothing changed), or "full"."""
         (z_o, v_o, s_o), (z_n, v_n, s_n) = m_old, m_new
@@ -142,15 +131,12 @@ class IncrementalESDF:
         boxes = []
         if bool(moved.any()):
             boxes.append(self._voxel_box(torch.cat((P_old[moved], P_new[moved])), self._reach))
-        if bool(carve.any()):
-            both = vo & vn
-            lo_z, hi_z = torch.minimum(zo, zn), torch.maximum(zo, zn)
-            near = torch.full_like(zo, self.filter.min_depth)
-            far = torch.full_like(zo, max(self.filter.min_depth, min(self.filter.max_depth,
-                                                                      far_depth(new.T_world_camera, *self._box()))))
-            z0 = torch.where(both, lo_z, near)[carve]
-            z1 = torch.where(both, hi_z, far)[carve]
-            boxes.append(self._voxel_box(self._ray_segments(new, z0, z1, s_n, carve.nonzero().squeeze(-1)), 1))
+        if bool(carve.any()):  # the previous map's band voxels that project onto such a pixel
+            ijk = (self.map.values < self.band).nonzero()
+            pix, _ = project_to_pixels(voxel_centres(ijk, self._org, self.voxel_size), new, s_n, tuple(v_n.shape))
+            hit = ijk[torch.cat((carve, carve.new_zeros(1)))[pix]]
+            if hit.shape[0]:
+                boxes.append((hit.amin(0).tolist(), (hit.amax(0) + 1).tolist()))
         boxes = [b for b in boxes if b is not None]
         if not boxes:
             return None

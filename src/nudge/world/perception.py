@@ -343,6 +343,30 @@ def frames_to_points(
     return (torch.cat(pts) if pts else torch.zeros(0, 3, device=device)), masks
 
 
+def voxel_centres(ijk: torch.Tensor, origin: torch.Tensor, voxel_size: float) -> torch.Tensor:
+    """World centres ``[M, 3]`` float32 of the voxels ``ijk [M, 3]`` (grid corner ``origin``)."""
+    return torch.addcmul(origin.to(ijk.device, torch.float32) + 0.5 * voxel_size, ijk.to(torch.float32),
+                         torch.tensor(voxel_size, device=ijk.device))
+
+
+def project_to_pixels(X: torch.Tensor, frame: DepthFrame, stride: int, hw: tuple[int, int]):
+    """World points ``X [M, 3]`` -> ``(pix [M] int64, zc [M])``: the flat index of the strided
+    pixel each projects to (rounded; ``h * w`` where behind the camera or outside the
+    image) and its camera depth. The one projection the sign and the incremental update use."""
+    K = frame.intrinsics
+    T = _check_T(frame.T_world_camera)
+    P = torch.tensor([[K.fx / stride, 0, K.cx / stride], [0, K.fy / stride, K.cy / stride], [0, 0, 1]],
+                     dtype=torch.float64)
+    M = P @ T[:3, :3].T  # world -> homogeneous strided pixel coordinates
+    dev = X.device
+    h = X @ M.T.to(dev, torch.float32) + (-M @ T[:3, 3]).to(dev, torch.float32)
+    zc = h[:, 2]
+    H, W = hw
+    uv = (h[:, :2] / zc.clamp_min(1e-6).unsqueeze(-1)).round_()
+    ok = (zc > 1e-6) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    return torch.where(ok, uv[:, 1] * W + uv[:, 0], float(H * W)).long(), zc
+
+
 def carve_sign(band: torch.Tensor, origin: torch.Tensor, voxel_size: float, frames: Sequence[DepthFrame],
                masks: Sequence[tuple[torch.Tensor, torch.Tensor, int]], box=None) -> torch.Tensor:
     """Indices ``[M, 3]`` of the voxels flagged in ``band [nx, ny, nz]`` that are inside
@@ -359,25 +383,14 @@ def carve_sign(band: torch.Tensor, origin: torch.Tensor, voxel_size: float, fram
         ijk = band[x0:x1, y0:y1, z0:z1].nonzero() + torch.tensor([x0, y0, z0], device=band.device)
     if ijk.shape[0] == 0 or not frames:
         return ijk[:0]
-    X = torch.addcmul(origin.to(ijk.device, torch.float32) + 0.5 * voxel_size, ijk.to(torch.float32),
-                      torch.tensor(voxel_size, device=ijk.device))
-    dev = X.device
-    behind = torch.zeros(X.shape[0], dtype=torch.bool, device=dev)
+    X = voxel_centres(ijk, origin, voxel_size)
+    behind = torch.zeros(X.shape[0], dtype=torch.bool, device=X.device)
     front = torch.zeros_like(behind)
     for f, (z, valid, s) in zip(frames, masks):
-        K = f.intrinsics
-        T = _check_T(f.T_world_camera)
-        P = torch.tensor([[K.fx / s, 0, K.cx / s], [0, K.fy / s, K.cy / s], [0, 0, 1]], dtype=torch.float64)
-        M = P @ T[:3, :3].T  # world -> homogeneous strided pixel coordinates
-        h = X @ M.T.to(dev, torch.float32) + (-M @ T[:3, 3]).to(dev, torch.float32)
-        zc = h[:, 2]
-        H, W = valid.shape
-        uv = (h[:, :2] / zc.clamp_min(1e-6).unsqueeze(-1)).round_()
-        ok = (zc > 1e-6) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
-        pix = torch.where(ok, uv[:, 1] * W + uv[:, 0], float(H * W)).long()
+        pix, zc = project_to_pixels(X, f, s, tuple(valid.shape))
         # Invalid pixels and points outside the image read NaN: every comparison is False.
         zo = torch.cat((torch.where(valid, z.to(torch.float32), float("nan")).view(-1),
-                        torch.full((1,), float("nan"), device=dev)))[pix]
+                        torch.full((1,), float("nan"), device=X.device)))[pix]
         behind |= zo < zc
         front |= zo >= zc
     return ijk[behind & ~front]
