@@ -26,11 +26,11 @@ by the gap between the nearest site and the true foot point.
   voxel the nearest occupied voxel *centre*, carrying that voxel's offset packed into the
   low bits of the same integer (``key = d^2 * 2^(2b) + offset codes``: one ``minimum``
   updates distance and feature together; ties resolve to the smallest key). The distance
-  is then measured to that voxel's site and to the sites of its 6 face neighbours, the
-  smallest kept (the nearest site often lies beside the nearest centre's voxel). Versus
-  the exact distance to the sites (:func:`splat_band`) this is never shorter, equal for
-  about 90 % of the band's voxels and longer by a fraction of a millimetre on average
-  (at most about half a voxel; tests).
+  is then measured to that voxel's site and to the sites of the 6 face neighbours'
+  features (one propagation step, as in jump flooding), the smallest kept. Versus the
+  exact distance to the sites (:func:`splat_band`) this is never shorter, equal for about
+  85 % of the band's voxels and longer by a fraction of a millimetre on average (at most
+  about a third of a voxel; tests).
 - :func:`splat_band` (CUDA default): the exact distance to the sites: every site
   min-scatters its distance to the voxel centres in a ball of radius
   ``band / voxel + sqrt(3)/2``. ``O(sites * band^3)`` work, which a GPU does in parallel;
@@ -220,10 +220,15 @@ def edt_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, 
         return d.add_((pz - sz.index_select(0, f)).square_())
 
     d2 = d2_to(fp)
-    # The sites of the feature voxel's 6 face neighbours: the nearest site is often in one.
+    # One propagation step: the features of the 6 face neighbours (padding: "no site").
+    # Neighbouring voxels then agree on their sites more often than with the neighbours of
+    # each one's own feature, which keeps the interpolated gradient smooth.
+    cp = ((cx + 1) * qy + (cy + 1)) * qz + (cz + 1)
+    feat = torch.full((sx.shape[0],), sx.shape[0] - 1, dtype=fp.dtype, device=dev)  # last: a padding cell
+    feat[cp] = fp
     for step in (qy * qz, qz, 1):
-        torch.minimum(d2, d2_to(fp + step), out=d2)
-        torch.minimum(d2, d2_to(fp - step), out=d2)
+        torch.minimum(d2, d2_to(feat.index_select(0, cp + step)), out=d2)
+        torch.minimum(d2, d2_to(feat.index_select(0, cp - step)), out=d2)
     cand = (cx * by + cy) * bz + cz
     bflat = torch.full((nb,), band, dtype=torch.float32, device=dev)
     bflat[cand] = d2.sqrt_().mul_(voxel_size).clamp_max_(band)
