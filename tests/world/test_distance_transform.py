@@ -112,3 +112,22 @@ def test_unbiased_against_analytic_boxes(method):
     assert abs(float(err.mean())) < 0.002  # the old half-voxel rule was 1 cm short on average
     assert float((err.abs() < VS).double().mean()) >= 0.995
     assert float((old.values.reshape(-1).double()[sel] - true[sel]).mean()) < -0.008
+
+
+@pytest.mark.parametrize("fn", [edt_band, splat_band])
+@pytest.mark.parametrize("vs, band", [(0.02, 0.10), (0.03, 0.10), (0.02, 0.06)])
+def test_beyond_the_band_is_exactly_band(fn, vs, band):
+    # splat once filled them with float32(sqrt(b2) * vs), one ulp below band: a rebuild and a
+    # kept region then differed, and every far voxel looked like a band voxel.
+    d, in_band, _ = fn(torch.tensor([[0.21, 0.19, 0.2]]), ORIGIN, (20, 20, 20), vs, band)
+    far = d[~in_band]
+    assert far.numel() > 0 and bool((far == torch.tensor(band, dtype=torch.float32)).all())
+    assert bool((d[in_band] < band).all())
+
+
+def test_float64_points_far_from_the_world_origin_keep_their_position():
+    origin = torch.tensor([1e5, 0.0, 0.0], dtype=torch.float64)
+    p = origin + torch.tensor([[0.2113, 0.1871, 0.2049]], dtype=torch.float64)
+    d, _, _ = splat_band(p, origin, (20, 20, 20), VS, BAND)
+    c = origin + (torch.tensor([10, 10, 10], dtype=torch.float64) + 0.5) * VS
+    assert abs(float(d[10, 10, 10]) - float((c - p).norm())) < 1e-5

@@ -73,3 +73,19 @@ def test_bad_arguments_are_named():
         IncrementalESDF(ORIGIN, extent=EXTENT, margin=-1.0)
     with pytest.raises(ValueError, match="DepthFrame"):
         IncrementalESDF(ORIGIN, extent=EXTENT).update(np.zeros((240, 320)))
+
+
+@pytest.mark.parametrize("method", ["edt", "splat"])
+def test_an_all_invalid_frame_and_a_margin(method):
+    latest = {}
+    inc = IncrementalESDF(ORIGIN, extent=EXTENT, voxel_size=VS, band=BAND, method=method, margin=0.05)
+    blank = view("front", moving(0.0), 1.0)
+    blank = DepthFrame(torch.zeros_like(blank.depth), blank.intrinsics, blank.T_world_camera, stamp=1.0,
+                       camera_id="front")
+    for f in (view("front", moving(0.0), 0.0), blank, view("front", moving(0.05), 2.0)):
+        latest[f.camera_id] = f
+        got = inc.update(f)
+        want = VoxelESDF.from_depth(list(latest.values()), ORIGIN, extent=EXTENT, voxel_size=VS, band=BAND,
+                                    method=method, margin=0.05)
+        assert torch.equal(got.values, want.values)
+        assert float(got.values.min()) >= -BAND - 1e-7  # the margin keeps the constructor's range

@@ -28,9 +28,9 @@ by the gap between the nearest site and the true foot point.
   updates distance and feature together; ties resolve to the smallest key). The distance
   is then measured to that voxel's site and to the sites of the 6 face neighbours'
   features (one propagation step, as in jump flooding), the smallest kept. Versus the
-  exact distance to the sites (:func:`splat_band`) this is never shorter, equal for about
-  85 % of the band's voxels and longer by a fraction of a millimetre on average (at most
-  about a third of a voxel; tests).
+  exact distance to the sites (:func:`splat_band`) this is never shorter; typically most
+  band voxels are equal to it (within 0.1 mm) and the mean excess is a fraction of a
+  millimetre, but where two sites compete it can be up to about one voxel longer (tests).
 - :func:`splat_band` (CUDA default): the exact distance to the sites: every site
   min-scatters its distance to the voxel centres in a ball of radius
   ``band / voxel + sqrt(3)/2``. ``O(sites * band^3)`` work, which a GPU does in parallel;
@@ -75,7 +75,9 @@ def voxelize(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, 
     callers scatter them into a spare slot instead of compacting.
     """
     dev = points.device
-    u = (points.to(torch.float32) - origin.to(dev, torch.float32)) * (1.0 / voxel_size)
+    # In the points' own precision, then float32 (float64 points far from the world origin
+    # keep their sub-millimetre position within the grid).
+    u = ((points - origin.to(dev, points.dtype)) * (1.0 / voxel_size)).to(torch.float32)
     n = torch.tensor(shape, device=dev, dtype=torch.float32)
     keep = ((u >= 0) & (u < n)).all(-1)
     ijk = u.nan_to_num(0.0).clamp_(min=0).to(torch.int64)  # u >= 0 where kept: truncation is floor
@@ -281,8 +283,9 @@ def splat_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int
     out = torch.full((px * py * pz,), b2, device=dev)
     out.scatter_reduce_(0, (pocc[:, None] + off_flat).reshape(-1), d2.reshape(-1), "amin", include_self=True)
     d2g = out.view(px, py, pz)[Ri:Ri + nx, Ri:Ri + ny, Ri:Ri + nz]
-    in_band = d2g < b2
-    dist = d2g.clamp_min(0).sqrt().mul_(vs).clamp_max_(band)
+    dist = d2g.clamp_min(0).sqrt().mul_(vs)
+    in_band = (d2g < b2) & (dist < band)  # agrees with the returned value, as edt_band's does
+    dist.masked_fill_(~in_band, band)  # exactly band beyond it (not its float rounding)
     if region is not None:  # only the region's voxels are computed
         (x0, y0, z0), (x1, y1, z1) = region
         out_d = torch.full(shape, band, dtype=torch.float32, device=dev)

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import torch
 
-from nudge.world.distance_transform import reach
+from nudge.world.distance_transform import reach, voxelize
 from nudge.world.perception import (DepthFilter, DepthFrame, _check_T, frames_to_points, project_to_pixels,
                                     voxel_centres)
 from nudge.world.voxel import (
@@ -69,8 +69,9 @@ class IncrementalESDF:
 
     Args: those of :meth:`VoxelESDF.from_depth` (``origin``, ``shape`` or ``extent``,
     ``voxel_size``, ``band``, ``depth_filter``, ``robot`` / ``T_world_base`` /
-    ``self_margin`` for the self-filter at each frame's ``q``, ``stride``, ``method``,
-    ``margin``, ``max_voxels``, ``device``).
+    ``self_margin``, ``stride``, ``method``, ``margin``, ``max_voxels``, ``device``) except
+    ``q``: with a ``robot``, each frame is self-filtered at its own ``DepthFrame.q`` (the
+    joints at capture time); a frame without ``q`` is not self-filtered.
     """
 
     def __init__(self, origin: Sequence[float], shape: Sequence[int] | None = None, voxel_size: float = 0.02, *,
@@ -107,15 +108,15 @@ class IncrementalESDF:
         return pts, masks[0]
 
     def _voxel_box(self, P: torch.Tensor, grow: int):
-        """Voxel bounds ``(lo, hi)`` of the finite rows of ``P [N, 3]`` (world) grown by
-        ``grow`` and clipped to the grid, or None when no row is finite."""
-        P = P[torch.isfinite(P).all(-1)]
-        if P.shape[0] == 0:
+        """Voxel bounds ``(lo, hi)`` of the rows of ``P [N, 3]`` (world) inside the grid, grown
+        by ``grow`` and clipped to the grid, or None when there are none."""
+        _, _, ijk, keep = voxelize(P, self._org, self.shape, self.voxel_size)  # the transforms' own voxels
+        ijk = ijk[keep]
+        if ijk.shape[0] == 0:  # only points outside the grid: they are no sites
             return None
-        u = ((P.double() - self._org.to(P.device)) / self.voxel_size).floor()
-        lo = [max(0, int(v) - grow) for v in u.amin(0).tolist()]
-        hi = [min(n, int(v) + 1 + grow) for v, n in zip(u.amax(0).tolist(), self.shape)]
-        return None if any(a >= b for a, b in zip(lo, hi)) else (lo, hi)
+        lo = [max(0, int(v) - grow) for v in ijk.amin(0).tolist()]
+        hi = [min(n, int(v) + 1 + grow) for v, n in zip(ijk.amax(0).tolist(), self.shape)]
+        return lo, hi
 
     def _changed_region(self, old: DepthFrame, new: DepthFrame, P_old, m_old, P_new, m_new):
         """``(lo, hi)`` voxel bounds to recompute, None (nothing changed), or "full"."""

@@ -25,11 +25,12 @@ Construction (:meth:`VoxelESDF.from_points`, :meth:`VoxelESDF.from_depth`):
    viewpoint): the sign is unknown and the points are taken as the surface of thin
    obstacles: ``phi = d >= 0``, zero on the samples (a closed surface's interior reads
    its positive distance to the surface: give depth frames where that matters).
-4. *Margin* (``margin``, metres, default 0): subtracted from every value in the band, an
-   explicit conservative map (obstacles read ``margin`` nearer). The default map has no
+4. *Margin* (``margin``, metres, default 0): subtracted from every value in the band (then
+   clamped to ``-band``), an explicit conservative map (obstacles read ``margin`` nearer). The default map has no
    hidden bias; ``benchmarks/bench_esdf.py`` measures its error against analytic shapes.
 
-Truncation: ``|phi|`` is exact (to the occupied centres / sites) where below ``band``;
+Truncation: ``|phi|`` is the distance to the nearest site (``splat``; ``edt`` never
+shorter, see :mod:`nudge.world.distance_transform`) where below ``band``;
 beyond it the field is ``+band`` with zero gradient -- including the deep interior of obstacles more
 than ``band`` from any observed surface (only band voxels are classified). Choose
 ``band >= d_safe + max sphere radius`` (the default 0.10 m covers the Panda's 7.8 cm
@@ -109,6 +110,14 @@ def _check_stamp(stamp: object, name: str = "stamp") -> float | None:
     return float(stamp)
 
 
+def _apply_margin(dist: torch.Tensor, in_band: torch.Tensor, margin: float, band: float) -> torch.Tensor:
+    """``dist - margin`` in the band, ``band`` beyond it, clamped to ``[-band, band]`` (the
+    constructor's range, so a map sent over the wire reads the same)."""
+    if margin:
+        dist.sub_(margin).masked_fill_(~in_band, band).clamp_min_(-band)
+    return dist
+
+
 def _check_margin(margin: object, band: float) -> float:
     """``margin`` (metres) as a float in ``[0, band)``, or ``ValueError``."""
     if isinstance(margin, bool) or not isinstance(margin, numbers.Real) or not (
@@ -175,9 +184,7 @@ def signed_from_frames(frames, pts, masks, origin: torch.Tensor, shape, voxel_si
     dist, in_band, box = _distance(method, pts, origin, shape, voxel_size, band, region)
     ins = carve_sign(in_band, origin, voxel_size, frames, masks, box).T  # [3, M] inside voxels
     dist.index_put_(tuple(ins), -dist[tuple(ins)])
-    if margin:
-        dist.sub_(margin).masked_fill_(~in_band, band)
-    return dist
+    return _apply_margin(dist, in_band, margin, band)
 
 
 def _build_tables(values: torch.Tensor, origin: tuple[float, float, float], voxel_size: float, band: float,
@@ -319,8 +326,7 @@ class VoxelESDF:
             pts = pts.to(device)
         org = torch.tensor([float(x) for x in origin], dtype=torch.float64)
         dist, in_band, _ = _distance(method, pts, org, shp, voxel_size, band)
-        m = _check_margin(margin, band)
-        phi = dist.sub_(m).masked_fill_(~in_band, band) if m else dist
+        phi = _apply_margin(dist, in_band, _check_margin(margin, band), band)
         return cls._trusted(phi, origin, voxel_size, band, stamp)
 
     @classmethod
