@@ -10,14 +10,7 @@
 set -euo pipefail
 HERE="$(cd "$(dirname "$0")" && pwd)"
 export NUDGE_VENV="${NUDGE_LEROBOT_VENV:-$HERE/../.venv-lerobot}"
-INDEX="${NUDGE_TORCH_INDEX:-https://download.pytorch.org/whl/cpu}"
-PINS="torch==2.9.1 torchvision==0.24.1"
-if python3 -c "import sys, urllib.request; urllib.request.urlopen(sys.argv[1] + '/torch/', timeout=10)" "$INDEX" \
-    >/dev/null 2>&1; then
-  export NUDGE_TORCH="$PINS --index-url $INDEX"
-else
-  echo "$INDEX is unreachable: installing LeRobot's pinned $PINS from PyPI (CUDA builds, about 8 GB)"
-  export NUDGE_TORCH="$PINS"
-fi
+source "$HERE/_torch_index.sh"
+torch_from_index "torch==2.9.1 torchvision==0.24.1" "about 8 GB"
 source "$HERE/_env.sh" lerobot
 python -m pytest -q tests/integrations/test_lerobot.py

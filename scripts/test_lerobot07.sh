@@ -31,15 +31,8 @@ if [ ! -x "$NUDGE_VENV/bin/python" ]; then
   "${PY[@]}" -m venv "$NUDGE_VENV"
 fi
 
-INDEX="${NUDGE_TORCH_INDEX:-https://download.pytorch.org/whl/cpu}"
-PINS="torch==2.13.0 torchvision==0.28.0"
-if python3 -c "import sys, urllib.request; urllib.request.urlopen(sys.argv[1] + '/torch/', timeout=10)" "$INDEX" \
-    >/dev/null 2>&1; then
-  export NUDGE_TORCH="$PINS --index-url $INDEX"
-else
-  echo "$INDEX is unreachable: installing $PINS from PyPI (CUDA builds, about 3 GB)"
-  export NUDGE_TORCH="$PINS"
-fi
+source "$HERE/_torch_index.sh"
+torch_from_index "torch==2.13.0 torchvision==0.28.0" "about 3 GB"
 source "$HERE/_env.sh" lerobot07
 python -m pip install --quiet --no-deps -e "$ROOT/plugins/lerobot_policy_nudge"
 python -c "import lerobot, torch; print(f'LeRobot {lerobot.__version__}, torch {torch.__version__}')"

@@ -129,10 +129,10 @@ def _window_min_key(g: torch.Tensor, dim: int, R: int, d_step: int, c_step: int,
     return out
 
 
-def _nearest_centres(occ: torch.Tensor, R: int, cap: int) -> tuple[tuple, torch.Tensor]:
+def _nearest_centres(occ: torch.Tensor, R: int, cap: int) -> tuple[tuple, torch.Tensor, torch.Tensor]:
     """The voxels of ``occ [bx, by, bz]`` (bool) with an occupied centre at squared distance
     ``< cap`` (voxel units), and the offset to their nearest one: ``((cx, cy, cz) [V]
-    int32 each, off [V, 3] int32)``.
+    int32 each, cand [V] their flat indices in the box, off [V, 3] int32)``.
 
     Keys ``d^2 << 2b | (ox + R) << b | (oy + R)``: pass 1 (x) and 2 (y) move the code of
     their axis with the distance, pass 3 (z) only the distance; ``oz`` is recovered from
@@ -171,7 +171,7 @@ def _nearest_centres(occ: torch.Tensor, R: int, cap: int) -> tuple[tuple, torch.
     cand = (cx * by + cy) * bz + cz
     hi = cz + oz < bz
     up = hi & occ.reshape(-1)[torch.where(hi, cand + ox * (by * bz) + oy * bz + oz, 0)]
-    return (cx, cy, cz), torch.stack((ox, oy, torch.where(up, oz, -oz)), -1)
+    return (cx, cy, cz), cand, torch.stack((ox, oy, torch.where(up, oz, -oz)), -1)
 
 
 def edt_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, int], voxel_size: float,
@@ -205,7 +205,7 @@ def edt_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, 
     local = ijk - lo
     lflat = torch.where(keep, (local[:, 0] * by + local[:, 1]) * bz + local[:, 2], nb)
     site_of = voxel_sites(lflat, u, ijk, nb)  # [nb + 1] point index, N = none
-    (cx, cy, cz), off = _nearest_centres((site_of[:nb] < u.shape[0]).view(bx, by, bz), R, cap)
+    (cx, cy, cz), cand, off = _nearest_centres((site_of[:nb] < u.shape[0]).view(bx, by, bz), R, cap)
     # Site coordinates (voxel units, global) on the box padded by one voxel of "no site"
     # (+inf), component-major: the feature's neighbours need no bounds test.
     sxyz = torch.cat((u.T, torch.full((3, 1), float("inf"), device=dev)), 1)  # column N: none
@@ -231,7 +231,6 @@ def edt_band(points: torch.Tensor, origin: torch.Tensor, shape: tuple[int, int, 
     for step in (qy * qz, qz, 1):
         torch.minimum(d2, d2_to(feat.index_select(0, cp + step)), out=d2)
         torch.minimum(d2, d2_to(feat.index_select(0, cp - step)), out=d2)
-    cand = (cx * by + cy) * bz + cz
     bflat = torch.full((nb,), band, dtype=torch.float32, device=dev)
     bflat[cand] = d2.sqrt_().mul_(voxel_size).clamp_max_(band)
     dist[x0:x1, y0:y1, z0:z1] = bflat.view(bx, by, bz)
