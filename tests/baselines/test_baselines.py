@@ -1,3 +1,4 @@
+import numpy as np
 """Baselines (SPEC section 6) on the same cost / decoder pieces as the guide."""
 
 import pytest
@@ -109,6 +110,20 @@ def test_wrist_probes_sit_behind_the_tcp_around_its_axis(robot):
     # behind the TCP = toward the hand: closer to the flange than the TCP is
     flange = robot.link_pose(Q0, "panda_link8")[:3, 3]
     assert float((probes.sphere_centers(Q0)[1:] - flange).norm(dim=-1).max()) < float((T[:3, 3] - flange).norm())
+
+
+def test_probes_follow_a_tool_frame(robot):
+    """With ``Robot.with_tool`` the EE frame is the tool: the EEF probe sits at the tool point."""
+    c, s = np.cos(0.4), np.sin(0.4)
+    T_tool = np.array([[c, -s, 0, 0.01], [s, c, 0, -0.02], [0, 0, 1, 0.12], [0, 0, 0, 1.0]])
+    tool = robot.with_tool("panda_hand", T_tool)
+    probes = probe_robot(tool, wrist_back=0.10, wrist_offset=0.06)
+    T = tool.ee_pose(Q0)
+    torch.testing.assert_close(T, robot.link_pose(Q0, "panda_hand") @ torch.as_tensor(T_tool), atol=1e-12, rtol=0)
+    local = (probes.sphere_centers(Q0) - T[:3, 3]) @ T[:3, :3]
+    expect = torch.tensor([[0, 0, 0], [0.06, 0, -0.1], [-0.06, 0, -0.1], [0, 0.06, -0.1], [0, -0.06, -0.1]],
+                          dtype=torch.float64)
+    torch.testing.assert_close(local, expect, atol=1e-12, rtol=0)
 
 
 def test_safety_filter_rows_are_independent_and_backups_only_run_from_their_start(robot):

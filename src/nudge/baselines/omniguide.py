@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 import torch
 
 from nudge.cost import CollisionCost
@@ -33,7 +34,8 @@ def probe_robot(robot: Robot, eef_threshold: float = 0.2, wrist_threshold: float
                 wrist_back: float = 0.10, wrist_offset: float = 0.06, d_safe: float = 0.05) -> Robot:
     """``robot`` carrying only the five probes, all in the EE frame.
 
-    The EEF probe is the EE origin; the four wrist probes sit ``wrist_back`` behind it
+    The EEF probe is the EE origin (the tool frame's origin for a robot with a tool,
+    :meth:`nudge.Robot.with_tool`); the four wrist probes sit ``wrist_back`` behind it
     along the EE z axis (the approach axis; 0.10 m is the Panda's flange behind its TCP)
     at ``+-wrist_offset`` along the EE x and y axes. Probe "radii" are
     ``threshold - d_safe``; use the returned robot with ``CollisionCost(..., d_safe=d_safe)``.
@@ -41,8 +43,13 @@ def probe_robot(robot: Robot, eef_threshold: float = 0.2, wrist_threshold: float
     if not (eef_threshold > d_safe and wrist_threshold > d_safe):
         raise ValueError(f"thresholds ({eef_threshold}, {wrist_threshold}) must exceed d_safe={d_safe}")
     o, b, ee = wrist_offset, -wrist_back, robot.ee_link
-    probes = [CollisionSphere(ee, (0.0, 0.0, 0.0), eef_threshold - d_safe)]
-    probes += [CollisionSphere(ee, c, wrist_threshold - d_safe) for c in ((o, 0, b), (-o, 0, b), (0, o, b), (0, -o, b))]
+    T = np.eye(4) if robot.T_link_ee is None else robot.T_link_ee  # a tool frame (with_tool) is the EE frame
+
+    def at(c):
+        return tuple(float(v) for v in T[:3, :3] @ np.asarray(c, dtype=np.float64) + T[:3, 3])
+
+    probes = [CollisionSphere(ee, at((0.0, 0.0, 0.0)), eef_threshold - d_safe)]
+    probes += [CollisionSphere(ee, at(c), wrist_threshold - d_safe) for c in ((o, 0, b), (-o, 0, b), (0, o, b), (0, -o, b))]
     return robot.with_spheres(probes)
 
 

@@ -131,6 +131,9 @@ class LiberoTask:
         mujoco.mj_forward(self.model, self.data)
         self.T_world_base = base_pose(self.model, self.data)
         self.obstacles: list[obst.ObstacleSphere] = []
+        self.motion: obst.MovingPath | None = None  # the "moving" condition's path of obstacle 0
+        self.time = 0.0                              # seconds of control steps since reset
+        self.last_action = np.zeros(ACTION_DIM)      # the last action stepped (LIBERO's units)
         self.init_index: int | None = None
         self.timings = {"build_env": t1 - t0, "add_obstacles": t2 - t1, "total": time.perf_counter() - t0}
 
@@ -149,6 +152,10 @@ class LiberoTask:
         if obstacles is None:
             obstacles = self.draw_obstacles(n_obstacles, seed, i)
         self.set_obstacles(obstacles)
+        self.motion, self.time, self.last_action = None, 0.0, np.zeros(ACTION_DIM)
+        if n_obstacles == "moving" and self.obstacles:
+            self.motion = obst.moving_path(self.obstacles[0], self.body_pos(self._target_body),
+                                           self.body_pos(self._basket_body), seed=seed, task=self.index, init=i)
         # No dependence on the episode this process ran before: clear MuJoCo's solver warm
         # start, and set robosuite's gripper command (it integrates the gripper action,
         # +-0.01 per step, and reset() keeps it) back to its value in a fresh env.
@@ -182,6 +189,18 @@ class LiberoTask:
         self.slots.apply(self.model, self.data, list(spheres))
         mujoco.mj_forward(self.model, self.data)
         self.obstacles = list(spheres)
+
+    def move_obstacle(self, slot: int, center) -> None:
+        """Move obstacle ``slot`` to ``center`` (world, m); it takes effect at the next physics
+        step (mocap), and :attr:`obstacles` says where it is."""
+        import dataclasses
+
+        self.data.mocap_pos[self.slots.mocap_ids[slot]] = np.asarray(center, dtype=np.float64)
+        self.obstacles[slot] = dataclasses.replace(self.obstacles[slot], center=tuple(map(float, center)))
+
+    def start_motion(self, path) -> None:
+        """Make obstacle 0 follow ``path`` (an :class:`~.obstacles.MovingPath`) from now on."""
+        self.motion, self.time = path, 0.0
 
     def clearance(self, center, radius: float, distmax: float = 0.2) -> float:
         """Signed distance from a sphere (centre, radius) to every collision geom of the
@@ -221,7 +240,11 @@ class LiberoTask:
         if a.shape != (ACTION_DIM,):
             raise ValueError(f"action must have shape [{ACTION_DIM}] (dx dy dz, axis-angle, gripper), "
                              f"got {np.shape(action)}")
+        self.last_action = a.copy()
+        if self.motion is not None:  # the moving obstacle: where its path puts it during this step
+            self.move_obstacle(0, self.motion.at(self.time + 1.0 / CONTROL_HZ))
         obs, reward, done, info = self.env.step(a)
+        self.time += 1.0 / CONTROL_HZ
         reading = self.monitor.take()
         active = self.slots.active(self.data)
         if active:

@@ -44,7 +44,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 N_SLOTS = 3
-CONDITIONS = {"none": 0, "one": 1, "three": 3}
+CONDITIONS = {"none": 0, "one": 1, "three": 3, "moving": 1}
+MOVING_AMPLITUDE = 0.15  # m, half the sweep
+MOVING_PERIOD = 8.0      # s, one full back-and-forth
 BODY_PREFIX = "nudge_obstacle"
 LIFT = 0.18
 RADIUS_RANGE = (0.06, 0.08)
@@ -85,7 +87,8 @@ class ObstacleSphere:
 
 
 def condition_count(condition: str | int) -> int:
-    """Number of obstacles of a condition name (``"none"``, ``"one"``, ``"three"``) or count."""
+    """Number of obstacles of a condition name (``"none"``, ``"one"``, ``"three"``,
+    ``"moving"``) or count."""
     if isinstance(condition, (int, np.integer)) and 0 <= int(condition) <= N_SLOTS:
         return int(condition)
     if isinstance(condition, str) and condition in CONDITIONS:
@@ -147,6 +150,42 @@ def draw_obstacles(n: int | str, target, basket, start, *, seed: int = 0, task: 
         out.append(ObstacleSphere(tuple(map(float, c)), r, col, None if clearance is None else clr,
                                   ok=score >= MIN_GAP))
     return out
+
+
+@dataclass(frozen=True)
+class MovingPath:
+    """The moving obstacle's path (the ``"moving"`` condition): the one-obstacle draw's
+    sphere swings along the horizontal line through its drawn centre ``center``
+    perpendicular to the target-basket direction, ``c(t) = center + A sin(2 pi t / T +
+    phase) axis`` with ``A`` = :data:`MOVING_AMPLITUDE` (0.15 m: a 30 cm sweep across the
+    carry path) and ``T`` = :data:`MOVING_PERIOD` (8 s); peak speed ``2 pi A / T`` = 11.8
+    cm/s, mean speed ``4 A / T`` = 7.5 cm/s. ``phase`` is drawn per episode from
+    ``default_rng([seed, task, init, 99])``, so the obstacle crosses the path at different
+    moments of the task."""
+
+    center: tuple[float, float, float]
+    axis: tuple[float, float, float]
+    phase: float
+    amplitude: float = MOVING_AMPLITUDE
+    period: float = MOVING_PERIOD
+
+    def at(self, t: float) -> np.ndarray:
+        """``[3]`` the centre at ``t`` seconds after the episode's first control step."""
+        return np.asarray(self.center) + self.amplitude * np.sin(2 * np.pi * t / self.period + self.phase) * \
+            np.asarray(self.axis)
+
+    @property
+    def peak_speed(self) -> float:
+        return 2 * np.pi * self.amplitude / self.period
+
+
+def moving_path(obstacle: ObstacleSphere, target, basket, *, seed: int = 0, task: int = 0, init: int = 0) -> MovingPath:
+    """The :class:`MovingPath` of ``obstacle`` (the one-obstacle draw) in one episode."""
+    d = (np.asarray(basket, dtype=np.float64) - np.asarray(target, dtype=np.float64))[:2]
+    n = np.linalg.norm(d)
+    axis = np.array([-d[1], d[0], 0.0]) / n if n > 1e-6 else np.array([1.0, 0.0, 0.0])
+    phase = float(_rng(seed, task, init, 99).uniform(0.0, 2 * np.pi))
+    return MovingPath(tuple(map(float, obstacle.center)), tuple(map(float, axis)), phase)
 
 
 # --------------------------------------------------------------------------- the model

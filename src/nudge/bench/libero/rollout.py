@@ -47,7 +47,7 @@ import nudge
 
 from .policy import HORIZON, NOMINAL_SCALE, LiberoPolicy, state_vector
 
-__all__ = ["EXEC_STEPS", "MAX_STEPS", "Planner", "Unguided", "Nudge", "EpisodeRecord", "run_episode", "noise_seed",
+__all__ = ["EXEC_STEPS", "MAX_STEPS", "Planner", "PlannerBase", "finish_chunk", "Unguided", "Nudge", "EpisodeRecord", "run_episode", "noise_seed",
            "calibrate", "grad_norms"]
 
 EXEC_STEPS = 5
@@ -60,32 +60,63 @@ def noise_seed(seed: int, task: int, init: int) -> int:
 
 
 class Planner(Protocol):
-    """A method under test: one chunk of LIBERO actions ``[10, 7]`` per replan."""
+    """A method under test: one chunk of LIBERO actions ``[10, 7]`` per replan.
+
+    Optional (:class:`PlannerBase` gives the defaults): ``begin_episode(task)`` before an
+    episode, ``episode_stats() -> dict`` after it (stored in the record's ``extra``),
+    ``stop`` (True ends the episode, ``end = "frozen"``), ``last_fallback`` (the last
+    chunk is a fallback, not the method's plan; its executed steps are counted) and
+    ``timing`` (seconds summed over replans, see :func:`run_episode`).
+    """
 
     name: str
 
     def plan(self, task, state: np.ndarray, noise: torch.Tensor) -> np.ndarray: ...
 
 
-def _finish(policy: LiberoPolicy, A: torch.Tensor) -> np.ndarray:
+def finish_chunk(policy: LiberoPolicy, A: torch.Tensor) -> np.ndarray:
+    """Normalized chunk ``[1, H, 7]`` -> LIBERO actions ``[H, 7]``: clipped to [-1, 1], the
+    gripper its sign (the expert only ever commands -1 or +1)."""
     a = policy.actions(A)[0].double().numpy().copy()
     a[:, 6] = np.where(a[:, 6] >= 0, 1.0, -1.0)
     return a
 
 
-class Unguided:
+class PlannerBase:
+    """Defaults of the optional :class:`Planner` members."""
+
+    name = "planner"
+    stop = False
+    last_fallback = False
+
+    def __init__(self) -> None:
+        self.timing = {"view_s": 0.0, "esdf_s": 0.0, "sample_s": 0.0, "check_s": 0.0, "n": 0}
+
+    def begin_episode(self, task) -> None:
+        self.timing = {k: 0 if k == "n" else 0.0 for k in self.timing}
+
+    def episode_stats(self) -> dict:
+        return {}
+
+
+class Unguided(PlannerBase):
     """The policy alone."""
 
     name = "Unguided"
 
     def __init__(self, policy: LiberoPolicy) -> None:
+        super().__init__()
         self.policy = policy
 
     def plan(self, task, state, noise):
-        return _finish(self.policy, self.policy.sample(state, noise=noise))
+        t0 = time.perf_counter()
+        A = self.policy.sample(state, noise=noise)
+        self.timing["sample_s"] += time.perf_counter() - t0
+        self.timing["n"] += 1
+        return finish_chunk(self.policy, A)
 
 
-class Nudge:
+class Nudge(PlannerBase):
     """NUDGE with a fresh one-view ESDF per replan (module doc).
 
     Args:
@@ -95,41 +126,67 @@ class Nudge:
         action_scale: the decoder's metres / radians per unit action (default nominal;
             ``nudge bench libero`` passes :data:`~.policy.FITTED_SCALE`).
         schedule: the guide's schedule (``"all"`` or ``("last", n)``).
+        held: a :class:`~.held.HeldObject`: the grasped object's fitted spheres ride on the
+            hand while it is held (instead of ``robot``'s fixed payload sphere; pass a
+            robot without payload, :func:`~.robot.libero_robot` ``(payload=False)``).
     """
 
     def __init__(self, policy: LiberoPolicy, rho: float | None = None, kappa: float | None = None, *,
                  w: float | None = None, d_safe: float = 0.03, action_scale: Sequence[float] = NOMINAL_SCALE,
-                 schedule="all", robot=None) -> None:
+                 schedule="all", robot=None, held=None) -> None:
         from .robot import libero_robot
 
+        super().__init__()
         self.policy, self.rho, self.kappa, self.w, self.d_safe, self.schedule = policy, rho, kappa, w, d_safe, schedule
         self.robot = robot if robot is not None else libero_robot()
         self.decoder = policy.decoder(self.robot, action_scale=action_scale)
-        self.name = f"NUDGE rho={rho:g}" if rho is not None else f"NUDGE w={w:g}"
-        self.timing = {"view_s": 0.0, "esdf_s": 0.0, "sample_s": 0.0, "n": 0}
+        self.held = held
+        self.name = (f"NUDGE rho={rho:g}" if rho is not None else f"NUDGE w={w:g}") + \
+            (" + object spheres" if held is not None else "")
 
-    def guide(self, task) -> nudge.Guide:
-        """The guide of the current scene: one view, its ESDF, the cost."""
+    def begin_episode(self, task) -> None:
+        super().begin_episode(task)
+        if self.held is not None:
+            self.held.begin_episode(task)
+
+    def episode_stats(self) -> dict:
+        return {} if self.held is None else self.held.episode_stats()
+
+    def sense(self, task):
+        """One depth view of the current scene and its ESDF (timed)."""
         t0 = time.perf_counter()
         view = task.render()
         t1 = time.perf_counter()
         esdf = task.esdf(view)
-        t2 = time.perf_counter()
         self.timing["view_s"] += t1 - t0
-        self.timing["esdf_s"] += t2 - t1
-        cost = nudge.CollisionCost(self.robot, esdf, d_safe=self.d_safe)
+        self.timing["esdf_s"] += time.perf_counter() - t1
+        return esdf
+
+    def make_guide(self, esdf) -> nudge.Guide:
+        """The guide on ``esdf`` for the current robot geometry."""
+        cost = nudge.CollisionCost(self.current_robot, esdf, d_safe=self.d_safe)
         if self.rho is not None:
             return nudge.Guide(cost, self.decoder, rho=self.rho, kappa=self.kappa, schedule=self.schedule)
         return nudge.Guide(cost, self.decoder, w=self.w, schedule=self.schedule)
 
-    def plan(self, task, state, noise):
+    def guide(self, task) -> nudge.Guide:
+        """The guide of the current scene: one view, its ESDF, the cost."""
+        self.current_robot = self.robot if self.held is None else self.held.robot(task, self.robot)
+        return self.make_guide(self.sense(task))
+
+    def guided(self, task, state, noise) -> tuple[torch.Tensor, object]:
+        """The guided chunk ``[1, H, 7]`` (normalized) and the ESDF it was guided on."""
         guide = self.guide(task)
         q = torch.as_tensor(task.q, dtype=torch.float32)[None]
         t0 = time.perf_counter()
         A = self.policy.sample(state, noise=noise, guide=guide, q_t=q)
         self.timing["sample_s"] += time.perf_counter() - t0
         self.timing["n"] += 1
-        return _finish(self.policy, A)
+        return A, guide.cost.world
+
+    def plan(self, task, state, noise):
+        A, _ = self.guided(task, state, noise)
+        return finish_chunk(self.policy, A)
 
 
 @dataclass
@@ -149,6 +206,10 @@ class EpisodeRecord:
     plan_ms: float
     seconds: float
     obstacles: list = field(default_factory=list)
+    end: str = "time limit"
+    fallback_steps: int = 0
+    timing_ms: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -156,9 +217,17 @@ class EpisodeRecord:
 
 def run_episode(task, planner: Planner, policy: LiberoPolicy, init: int, condition: str = "none", seed: int = 0,
                 noise_seed_: int = 0, max_steps: int = MAX_STEPS, exec_steps: int = EXEC_STEPS,
-                on_replan=None) -> EpisodeRecord:
+                on_replan=None, on_step=None) -> EpisodeRecord:
     """Run one closed-loop episode (module doc). ``on_replan(task, state, chunk)`` is
-    called with every planned chunk (calibration uses it)."""
+    called with every planned chunk (calibration uses it), ``on_step(task, step, info)``
+    after every control step (the videos use it).
+
+    The record's ``end`` is ``"success"``, ``"time limit"`` or ``"frozen"`` (the planner
+    set ``stop``: a filter that rejected too many chunks in a row); ``fallback_steps``
+    counts executed steps of chunks the planner marked ``last_fallback``; ``timing_ms``
+    the mean milliseconds per replan of the planner's ``timing`` entries and per control
+    step of the simulator (``step``); ``extra`` the planner's ``episode_stats()``.
+    """
     if not 1 <= int(exec_steps) <= HORIZON:
         raise ValueError(f"exec_steps must be in 1..{HORIZON}, got {exec_steps}")
     t_start = time.perf_counter()
@@ -167,32 +236,48 @@ def run_episode(task, planner: Planner, policy: LiberoPolicy, init: int, conditi
     obs = task.reset(init, n_obstacles=condition, seed=seed)
     for _ in range(SETTLE_STEPS):  # the items settle first, as in the demonstrations (not counted)
         obs, _, _, _ = task.step(np.asarray(NOOP))
+    if hasattr(planner, "begin_episode"):
+        planner.begin_episode(task)
     gen = torch.Generator().manual_seed(noise_seed(noise_seed_, task.index, init))
-    success, contact_steps, first_contact, replans, plan_s = False, 0, None, 0, 0.0
-    step, chunk = 0, None
+    success, contact_steps, first_contact, replans, plan_s, step_s = False, 0, None, 0, 0.0, 0.0
+    step, chunk, fallback, fallback_steps, end = 0, None, False, 0, "time limit"
     while step < max_steps:
         if step % exec_steps == 0:
+            if getattr(planner, "stop", False):
+                end = "frozen"
+                break
             state = state_vector(obs, task.target, task.basket, task.index)
             noise = torch.randn(1, HORIZON, 7, generator=gen)
             t0 = time.perf_counter()
             chunk = planner.plan(task, state, noise)
             plan_s += time.perf_counter() - t0
+            fallback = bool(getattr(planner, "last_fallback", False))
             replans += 1
             if on_replan is not None:
                 on_replan(task, state, chunk)
+        t0 = time.perf_counter()
         obs, _, _, info = task.step(chunk[step % exec_steps])
+        step_s += time.perf_counter() - t0
         step += 1
+        fallback_steps += int(fallback)
         if info["contact"].any:
             contact_steps += 1
             if first_contact is None:
                 first_contact = step
+        if on_step is not None:
+            on_step(task, step, info)
         if task.check_success():
-            success = True
+            success, end = True, "success"
             break
     obstacles = [[*map(float, o.center), float(o.radius)] for o in task.obstacles]
+    timing = dict(getattr(planner, "timing", {}))
+    n = max(int(timing.pop("n", replans)), 1)
+    timing_ms = {k.removesuffix("_s"): round(1000 * v / n, 3) for k, v in timing.items()}
+    timing_ms["step"] = round(1000 * step_s / max(step, 1), 3)
+    extra = planner.episode_stats() if hasattr(planner, "episode_stats") else {}
     return EpisodeRecord(int(task.index), int(init), str(condition), planner.name, int(seed), success, step,
                          contact_steps, first_contact, replans, round(1000 * plan_s / max(replans, 1), 2),
-                         round(time.perf_counter() - t_start, 2), obstacles)
+                         round(time.perf_counter() - t_start, 2), obstacles, end, fallback_steps, timing_ms, extra)
 
 
 # --------------------------------------------------------------------------- kappa

@@ -1,10 +1,19 @@
-"""``nudge bench libero``: the policy in closed loop on LIBERO-Object, unguided and with NUDGE.
+"""``nudge bench libero``: every method in closed loop on LIBERO-Object.
 
-Episodes are tasks x init states x obstacle condition (``none`` / ``one`` / ``three``) x
-method; obstacle draws (``--seed``) and sampler noise (``--noise-seed``) are identical
-across methods (:mod:`.rollout`). Test episodes use init states 0-9; kappa is calibrated
-on the unguided policy's chunks from non-test init states (``--calib-inits``, one
-obstacle) unless ``--kappa`` is given, and saved to ``<out>/kappa.json``.
+Episodes are tasks x init states x obstacle condition (``none`` / ``one`` / ``three`` /
+``moving``) x method; obstacle draws (``--seed``) and sampler noise (``--noise-seed``) are
+identical across methods (:mod:`.rollout`). The methods (:data:`METHODS`; by default each
+condition runs the ones of :data:`PLAN`): the policy alone, OmniGuide-style probes and
+the RAIL-style ground-truth filter (:mod:`.methods`), NUDGE at ``--rho`` (0.85, the
+paper's) and at the rho chosen on calibration episodes, NUDGE + verifier on the ground
+truth or on the ESDF, NUDGE with the held object's fitted spheres (:mod:`.held`).
+
+**Calibration** never touches a test episode: kappa from the unguided policy's chunks on
+``--calib-inits`` (non-test init states, one obstacle), saved to ``<out>/kappa.json``
+unless ``--kappa`` is given; then NUDGE at every ``--calib-rhos`` value on the same init
+states with other obstacle draws (obstacle seed ``--seed + 1``), and the rho with the
+highest success (ties: the lower contact rate, then the smaller rho) is ``nudge-cal``'s,
+saved to ``<out>/rho.json`` with every calibration record.
 
 Each finished episode is appended to ``<out>/episodes/task<k>.jsonl`` at once; a rerun
 with the same ``--out`` skips the episodes already there (resumable). ``--workers N``
@@ -32,9 +41,24 @@ from .policy import FITTED_SCALE, NOMINAL_SCALE
 
 __all__ = ["add_arguments", "check_arguments", "run", "summarize", "QUICK_NOTE"]
 
-METHODS = ("unguided", "nudge")
-QUICK_NOTE = ("quick mode: 1 task, 2 episodes (one obstacle), unguided and NUDGE: a smoke test of the pipeline, "
-              "not a result (the benchmark is `nudge bench libero`)")
+METHODS = {
+    "unguided": "the policy alone",
+    "omniguide": "OmniGuide-style: five probes near the EEF, scale 0.4, thresholds 0.2 / 0.1 m, on the same ESDF",
+    "rail": "RAIL-style filter on the simulator's ground-truth obstacles (the unguided chunk, checked)",
+    "nudge": "NUDGE at --rho (default 0.85, the paper's)",
+    "nudge-cal": "NUDGE at the rho chosen on calibration episodes (--calib-rhos)",
+    "nudge-verifier": "NUDGE at --rho, then the RAIL-style check on the ground truth",
+    "nudge-verifier-esdf": "NUDGE at --rho, then the RAIL-style check on the replan's ESDF",
+    "nudge-held": "NUDGE at --rho with the held object's fitted spheres instead of the payload sphere",
+}
+PLAN = {  # what each condition runs by default (--methods default)
+    "none": ("unguided", "nudge"),
+    "one": tuple(METHODS),
+    "three": ("unguided", "omniguide", "rail", "nudge", "nudge-cal", "nudge-verifier"),
+    "moving": ("unguided", "nudge", "nudge-verifier"),
+}
+QUICK_NOTE = ("quick mode: 1 task, 2 episodes (one obstacle), unguided, NUDGE and NUDGE + verifier: a smoke test of "
+              "the pipeline, not a result (the benchmark is `nudge bench libero`)")
 
 
 def _ints(text: str) -> list[int]:
@@ -53,13 +77,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out/libero"), help="output folder (default out/libero)")
     p.add_argument("--policy", type=Path, default=None, help="checkpoint (default: the shipped one)")
     p.add_argument("--tasks", default="0-9", help="task indices, e.g. 0-9 or 0,3 (default 0-9)")
-    p.add_argument("--inits", default="0-9", help="test init states (default 0-9, the test episodes)")
-    p.add_argument("--conditions", default="none,one,three", help="obstacle conditions (default none,one,three)")
-    p.add_argument("--methods", default="unguided,nudge", help="methods: unguided, nudge (default both)")
+    p.add_argument("--inits", default="0-9", help="test init states (default 0-9, the paper's 100 episodes per cell; "
+                                                   "0-4 gives 50)")
+    p.add_argument("--conditions", default="none,one,three,moving",
+                   help="obstacle conditions (default none,one,three,moving)")
+    p.add_argument("--methods", default="default",
+                   help=f"comma-separated methods ({', '.join(METHODS)}) run in every condition, or 'default' "
+                        f"(each condition's own set)")
+    p.add_argument("--calib-rhos", default="0.5,0.7,0.85",
+                   help="rho values tried on calibration episodes for nudge-cal (default 0.5,0.7,0.85)")
+    p.add_argument("--verifier-margin", type=float, default=0.02,
+                   help="the RAIL-style check's sphere clearance in m (default 0.02: the EEF decoder's p95 "
+                        "error over 5 executed steps is about 1.4 cm)")
     p.add_argument("--rho", type=float, default=0.85, help="NUDGE's normalized weight (default 0.85, the paper's)")
     p.add_argument("--d-safe", type=float, default=0.03, help="the cost's margin in m (default 0.03)")
     p.add_argument("--kappa", type=float, default=None, help="skip calibration and use this kappa")
-    p.add_argument("--calib-inits", default="10,11", help="non-test init states for kappa (default 10,11)")
+    p.add_argument("--calib-inits", default="10,11", help="non-test init states for kappa and rho (default 10,11)")
     p.add_argument("--action-scale", default="fitted",
                    help="the decoder's m and rad per unit action: 'fitted' (the controller's measured gain, default), "
                         "'nominal' (0.05 x3, 0.5 x3) or six comma-separated numbers")
@@ -92,12 +125,33 @@ def check_arguments(args: argparse.Namespace) -> None:
     bad = [c for c in args.conditions.split(",") if c not in CONDITIONS]
     if bad:
         raise ValueError(f"unknown --conditions {bad}; valid: {', '.join(CONDITIONS)}")
-    bad = [m for m in args.methods.split(",") if m not in METHODS]
+    bad = [m for m in args.methods.split(",") if m not in METHODS] if args.methods != "default" else []
     if bad:
-        raise ValueError(f"unknown --methods {bad}; valid: {', '.join(METHODS)}")
+        raise ValueError(f"unknown --methods {bad}; valid: {', '.join(METHODS)} or 'default'")
+    rhos = _floats(args.calib_rhos, "--calib-rhos")
+    if not rhos or any(not 0.0 < r < 1.0 for r in rhos):
+        raise ValueError(f"--calib-rhos must be values in (0, 1), got {args.calib_rhos!r}")
+    if not (np.isfinite(args.verifier_margin) and args.verifier_margin >= 0):
+        raise ValueError(f"--verifier-margin must be >= 0 m, got {args.verifier_margin}")
     if any(is_test_init(i) for i in _ints(args.calib_inits)):
         raise ValueError(f"--calib-inits must not be test init states (0-9), got {args.calib_inits!r}")
     _scale(args.action_scale)
+
+
+def _floats(text: str, flag: str) -> list[float]:
+    try:
+        vals = [float(v) for v in str(text).split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"{flag} must be comma-separated numbers, got {text!r}") from None
+    if not all(np.isfinite(vals)):
+        raise ValueError(f"{flag} must be finite, got {text!r}")
+    return vals
+
+
+def cells(conditions: list[str], methods: str) -> list[tuple[str, str]]:
+    """The (condition, method) pairs to run: ``methods`` in every condition, or each
+    condition's :data:`PLAN` for ``"default"``."""
+    return [(c, m) for c in conditions for m in (PLAN[c] if methods == "default" else methods.split(","))]
 
 
 def _scale(text: str) -> tuple[float, ...]:
@@ -165,28 +219,53 @@ def calibrate_job(cfg: dict, task_index: int) -> dict:
             "records": [r.to_dict() for r in records]}
 
 
-def episodes_job(cfg: dict, task_index: int, todo: list) -> int:
-    """Run one task's episodes ``todo`` = [(init, condition, method)], appending each record."""
-    from .rollout import Nudge, Unguided, run_episode
+def make_planner(key: str, cfg: dict, policy, robot):
+    """The planner of method ``key`` (:data:`METHODS`) from the run's settings."""
+    from .methods import NudgeVerified, OmniGuideStyle, RailStyle
+    from .rollout import Nudge, Unguided
+
+    scale, dsafe, k = cfg["action_scale"], cfg["d_safe"], cfg["kappa"]
+    if key == "unguided":
+        return Unguided(policy)
+    if key == "omniguide":
+        return OmniGuideStyle(policy, action_scale=scale, robot=robot)
+    if key == "rail":
+        return RailStyle(policy, cfg["verifier_margin"], action_scale=scale, robot=robot, exec_steps=cfg["exec_steps"])
+    if key == "nudge":
+        return Nudge(policy, cfg["rho"], k, d_safe=dsafe, action_scale=scale, robot=robot)
+    if key == "nudge-cal":
+        return Nudge(policy, cfg["rho_cal"], k, d_safe=dsafe, action_scale=scale, robot=robot)
+    if key in ("nudge-verifier", "nudge-verifier-esdf"):
+        return NudgeVerified(policy, cfg["rho"], k, check="truth" if key == "nudge-verifier" else "esdf",
+                             margin=cfg["verifier_margin"], exec_steps=cfg["exec_steps"], d_safe=dsafe,
+                             action_scale=scale, robot=robot)
+    if key == "nudge-held":
+        from .held import HeldObject
+        from .robot import libero_robot
+
+        return Nudge(policy, cfg["rho"], k, d_safe=dsafe, action_scale=scale, robot=libero_robot(payload=False),
+                     held=HeldObject())
+    raise ValueError(f"unknown method {key!r}; valid: {', '.join(METHODS)}")
+
+
+def episodes_job(cfg: dict, task_index: int, todo: list, path: str | None = None) -> int:
+    """Run one task's episodes ``todo`` = [(init, condition, method)], appending each record
+    to ``path`` (default ``<out>/episodes/task<k>.jsonl``)."""
+    from .rollout import run_episode
 
     _init_worker(cfg["threads"])
     task, policy = _task(task_index), _policy(cfg["policy"])
-    planners = {"unguided": Unguided(policy)}
-    if cfg["kappa"] is not None:
-        planners["nudge"] = Nudge(policy, cfg["rho"], cfg["kappa"], d_safe=cfg["d_safe"],
-                                  action_scale=cfg["action_scale"], robot=task.robot)
-    path = Path(cfg["out"]) / "episodes" / f"task{task_index}.jsonl"
+    planners = {}
+    path = Path(path) if path else Path(cfg["out"]) / "episodes" / f"task{task_index}.jsonl"
     path.parent.mkdir(parents=True, exist_ok=True)
     for init, cond, method in todo:
-        rec = run_episode(task, planners[method], policy, init, cond, cfg["seed"], cfg["noise_seed"],
+        if method not in planners:
+            planners[method] = make_planner(method, cfg, policy, task.robot)
+        rec = run_episode(task, planners[method], policy, init, cond, cfg["episode_seed"], cfg["noise_seed"],
                           cfg["max_steps"], cfg["exec_steps"]).to_dict()
         rec["method_key"] = method
         with open(path, "a") as f:
             f.write(json.dumps(rec) + "\n")
-        if cfg["progress"]:
-            print(f"  task {task_index} init {init} {cond:5s} {method:8s} success {rec['success']!s:5s} "
-                  f"steps {rec['steps']:3d} contact {rec['contact_steps']:3d} ({rec['seconds']:.0f} s)",
-                  file=sys.stderr, flush=True)
     return len(todo)
 
 
@@ -199,53 +278,122 @@ def _pool(workers: int):
     return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
 
 
-def _map(pool, fn, jobs):
-    if pool is None:
-        return [fn(*j) for j in jobs]
-    futs = [pool.submit(fn, *j) for j in jobs]
-    return [f.result() for f in futs]
+def _map(pool, fn, jobs, progress: tuple | None = None):
+    """Run ``fn(*job)`` for every job (in the pool when there is one). ``progress =
+    (desc, total, folder)`` shows a bar with an ETA, counting the records appended to
+    ``folder``'s ``*.jsonl`` files while the jobs run (a worker appends each episode)."""
+    import threading
+
+    bar, stop = None, threading.Event()
+    if progress is not None and progress[1] > 0:
+        from tqdm import tqdm
+
+        desc, total, folder = progress
+        folder = Path(folder)
+        count = lambda: sum(len(f.read_text().splitlines()) for f in folder.glob("*.jsonl")) if folder.exists() else 0
+        start = count()
+        bar = tqdm(total=total, desc=desc, unit="ep", smoothing=0.05, file=sys.stderr)
+
+        def poll():
+            while not stop.wait(2.0):
+                bar.n = min(count() - start, total)
+                bar.refresh()
+
+        threading.Thread(target=poll, daemon=True).start()
+    try:
+        if pool is None:
+            return [fn(*j) for j in jobs]
+        futs = [pool.submit(fn, *j) for j in jobs]
+        return [f.result() for f in futs]
+    finally:
+        stop.set()
+        if bar is not None:
+            bar.n = min(count() - start, total)
+            bar.close()
 
 
-def read_records(out: Path) -> list[dict]:
+def _read(folder: Path) -> list[dict]:
     recs = []
-    for f in sorted((out / "episodes").glob("task*.jsonl")):
+    for f in sorted(Path(folder).glob("task*.jsonl")):
         recs.extend(json.loads(line) for line in f.read_text().splitlines() if line.strip())
     return recs
 
 
+def read_records(out: Path) -> list[dict]:
+    """Every episode record of a run folder (``<out>/episodes/task<k>.jsonl``)."""
+    return _read(Path(out) / "episodes")
+
+
 # --------------------------------------------------------------------------- summary
+def _agg(rs: list[dict]) -> dict:
+    n = len(rs)
+    steps = np.array([r["steps"] for r in rs], dtype=np.float64)
+    contact = np.array([r["contact_steps"] for r in rs], dtype=np.float64)
+    ok = np.array([r["success"] for r in rs], dtype=np.float64)
+    sr = float(ok.mean())
+    cr = float(contact.sum() / max(steps.sum(), 1.0))
+    # CR is a ratio over episodes: its standard error from the episodes' residuals (delta method)
+    cr_se = float(np.sqrt(((contact - cr * steps) ** 2).sum() / max(n - 1, 1) * n) / max(steps.sum(), 1.0))
+    timing = {}
+    for r in rs:
+        for k, v in r.get("timing_ms", {}).items():
+            timing.setdefault(k, []).append(v)
+    ends = {}
+    for r in rs:
+        ends[r.get("end", "time limit")] = ends.get(r.get("end", "time limit"), 0) + 1
+    return {"episodes": n, "success": 100.0 * sr, "success_se": 100.0 * float(np.sqrt(sr * (1 - sr) / max(n, 1))),
+            "coll_rate": 100.0 * cr, "coll_rate_se": 100.0 * cr_se,
+            "coll_ep": 100.0 * float(np.mean(contact > 0)), "mean_steps": float(steps.mean()),
+            "plan_ms": float(np.mean([r["plan_ms"] for r in rs])),
+            "fallback_pct": 100.0 * sum(r.get("fallback_steps", 0) for r in rs) / max(steps.sum(), 1.0),
+            "ends": ends, "timing_ms": {k: float(np.mean(v)) for k, v in timing.items()}}
+
+
 def summarize(records: list[dict]) -> dict:
-    """Per (method, condition) and per (method, condition, task): SR %, CR % (control
-    steps in contact over all steps), collision episodes %, mean steps, episodes."""
-    def agg(rs):
-        steps = sum(r["steps"] for r in rs)
-        return {"episodes": len(rs), "success": 100.0 * np.mean([r["success"] for r in rs]),
-                "coll_rate": 100.0 * sum(r["contact_steps"] for r in rs) / max(steps, 1),
-                "coll_ep": 100.0 * np.mean([r["contact_steps"] > 0 for r in rs]),
-                "mean_steps": float(np.mean([r["steps"] for r in rs])),
-                "plan_ms": float(np.mean([r["plan_ms"] for r in rs]))}
-
-    groups, per_task = {}, {}
+    """Per (method, condition) and per (method, condition, task): SR % and its standard
+    error, CR % (control steps in contact over all steps) and its standard error,
+    collision episodes %, mean steps, planning ms, fallback steps %, how episodes ended and
+    the mean per-replan timings. Rows are keyed by the method key (:data:`METHODS`) and
+    labelled with the planner's name."""
+    order = {m: i for i, m in enumerate(METHODS)}
+    corder = {c: i for i, c in enumerate(PLAN)}
+    groups, per_task, label = {}, {}, {}
     for r in records:
-        groups.setdefault((r["method"], r["condition"]), []).append(r)
-        per_task.setdefault((r["method"], r["condition"], r["task"]), []).append(r)
-    return {"overall": [{"method": m, "condition": c, **agg(rs)} for (m, c), rs in sorted(groups.items())],
-            "per_task": [{"method": m, "condition": c, "task": t, **agg(rs)} for (m, c, t), rs in sorted(per_task.items())]}
+        key = r.get("method_key", r["method"])
+        label.setdefault(key, r["method"])
+        groups.setdefault((key, r["condition"]), []).append(r)
+        per_task.setdefault((key, r["condition"], r["task"]), []).append(r)
+    sort = lambda k: (corder.get(k[1], 9), order.get(k[0], 99), k[2:] if len(k) > 2 else ())
+    return {"overall": [{"method": label[m], "method_key": m, "condition": c, **_agg(groups[(m, c)])}
+                        for (m, c) in sorted(groups, key=sort)],
+            "per_task": [{"method": label[m], "method_key": m, "condition": c, "task": t, **_agg(per_task[(m, c, t)])}
+                         for (m, c, t) in sorted(per_task, key=sort)]}
 
 
-_COLS = [("Method", "method"), ("Condition", "condition"), ("Episodes", "episodes"), ("SR %", "success"),
-         ("CR %", "coll_rate"), ("Coll. Ep. %", "coll_ep"), ("Mean steps", "mean_steps"), ("Plan ms", "plan_ms")]
+_COLS = [("Method", "method"), ("Condition", "condition"), ("Episodes", "episodes"), ("SR %", "sr"),
+         ("CR %", "cr"), ("Coll. Ep. %", "coll_ep"), ("Fallback steps %", "fallback_pct"), ("Mean steps", "mean_steps"),
+         ("Plan ms", "plan_ms")]
+
+
+def short_name(task: int) -> str:
+    from .env import TASKS
+
+    return TASKS[task].replace("pick_up_the_", "").replace("_and_place_it_in_the_basket", "")
 
 
 def tables(summary: dict) -> str:
-    from .env import TASKS
+    """The overall and per-task tables (markdown), rates as ``value ± standard error``."""
+    def fmt(rows):
+        for r in rows:
+            r["sr"] = f"{r['success']:.1f} ± {r['success_se']:.1f}"
+            r["cr"] = f"{r['coll_rate']:.2f} ± {r['coll_rate_se']:.2f}"
+            if "task" in r:
+                r["task_name"] = f"{r['task']} {short_name(r['task'])}"
+        return rows
 
-    rows = summary["per_task"]
-    for r in rows:
-        r["task_name"] = f"{r['task']} {TASKS[r['task']].replace('pick_up_the_', '').replace('_and_place_it_in_the_basket', '')}"
-    cols = [("Task", "task_name")] + _COLS
-    return (markdown_table(summary["overall"], _COLS, floats="{:.1f}") + "\n\nPer task:\n\n"
-            + markdown_table(rows, cols, floats="{:.1f}"))
+    cols = [("Task", "task_name")] + [c for c in _COLS if c[1] not in ("plan_ms",)]
+    return (markdown_table(fmt(summary["overall"]), _COLS, floats="{:.1f}") + "\n\nPer task:\n\n"
+            + markdown_table(fmt(summary["per_task"]), cols, floats="{:.1f}"))
 
 
 def _command(args: argparse.Namespace) -> str:
@@ -260,25 +408,69 @@ def _command(args: argparse.Namespace) -> str:
     return " ".join(parts)
 
 
-def write(out: Path, record: dict) -> None:
+def write(out: Path, record: dict, figures: bool = True) -> None:
+    """``<out>/libero.json`` (everything), ``<out>/libero.md`` (the tables, the paper's
+    beside ours, latency, the filters' statistics) and, with ``figures``, the per-task
+    bar charts (:mod:`.report`)."""
+    from . import results as report
+
     out.mkdir(parents=True, exist_ok=True)
     (out / "libero.json").write_text(json.dumps(record, indent=1) + "\n")
     m = record["machine"]
     k = record.get("kappa")
-    md = (f"# LIBERO-Object: the policy in closed loop\n\n"
+    md = (f"# LIBERO-Object: every method in closed loop\n\n"
           + (f"**{QUICK_NOTE}.**\n\n" if record.get("quick") else "")
           + f"Command: `{record['command']}`  \n"
           f"Machine: {m['cpu']} ({m['logical_cores']} logical cores), {m['os']}, Python {m['python']}, "
           f"torch {m['torch']}, {m['date']}  \n"
           f"Policy: {record['policy']}  \n"
-          f"Obstacle seed {record['seed']}, noise seed {record['noise_seed']}, {record['max_steps']} control steps "
-          f"at most, {record['exec_steps']} of 10 actions executed per chunk; NUDGE: rho = {record['rho']}, "
-          f"kappa = {('%.4g' % k) if k is not None else '-'} ({record.get('kappa_source', '-')}), "
-          f"d_safe = {record['d_safe']} m, action scale {record['action_scale']}.  \n"
+          f"Test init states {record['inits']} of tasks {record['tasks']}; obstacle seed {record['seed']}, noise seed "
+          f"{record['noise_seed']}, {record['max_steps']} control steps at most, {record['exec_steps']} of 10 actions "
+          f"executed per chunk; NUDGE: rho = {record['rho']} (nudge-cal: rho = {record.get('rho_cal', '-')}, "
+          f"{record.get('rho_source', '-')}), kappa = {('%.4g' % k) if k is not None else '-'} "
+          f"({record.get('kappa_source', '-')}), d_safe = {record['d_safe']} m, action scale {record['action_scale']}; "
+          f"verifier margin {record.get('verifier_margin', '-')} m.  \n"
           f"SR: LIBERO's success check; CR: control steps with robot/target-obstacle contact (MuJoCo) over all "
-          f"steps; Coll. Ep.: episodes with any contact. Wall time {record['total_time_s']:.0f} s.\n\n"
-          f"{tables(record['summary'])}\n")
+          f"steps; Coll. Ep.: episodes with any contact; Fallback steps: executed steps that came from a filter's "
+          f"fallback (backup tail or hold). Rates are mean ± standard error. Wall time "
+          f"{record['total_time_s']:.0f} s.\n\n"
+          f"{tables(record['summary'])}\n\n{report.extra_sections(record)}")
     (out / "libero.md").write_text(md)
+    if figures and not record.get("quick"):
+        report.figures(record, out)
+
+
+def _calibrate_rho(pool, cfg: dict, tasks: list[int], rhos: list[float], out: Path) -> tuple[float, str, list]:
+    """NUDGE at each rho on the calibration episodes (module doc); cached in ``<out>/rho.json``."""
+    rpath = out / "rho.json"
+    if rpath.exists():
+        saved = json.loads(rpath.read_text())
+        return saved["rho"], f"{rpath.name}, from an earlier run of this folder", saved.get("table", [])
+    folder = out / "calibration"
+    jobs, total = [], 0
+    done = {(r["task"], r["init"], r["rho"]) for r in _read(folder)} if folder.exists() else set()
+    for rho in rhos:
+        c = {**cfg, "rho": rho, "episode_seed": cfg["seed"] + 1}
+        for t in tasks:
+            todo = [(i, "one", "nudge") for i in cfg["calib_inits"] if (t, i, rho) not in done]
+            if todo:
+                jobs.append((c, t, todo, str(folder / f"task{t}_rho{rho:g}.jsonl")))
+                total += len(todo)
+    _map(pool, episodes_job, jobs, ("calibrating rho", total, folder))
+    recs = []
+    for f in sorted(folder.glob("task*_rho*.jsonl")):
+        rho = float(f.stem.split("_rho")[1])
+        recs.extend({**json.loads(line), "rho": rho} for line in f.read_text().splitlines() if line.strip())
+    table = []
+    for rho in rhos:
+        rs = [r for r in recs if r["rho"] == rho and r["task"] in tasks]
+        a = _agg(rs)
+        table.append({"rho": rho, "episodes": a["episodes"], "success": a["success"], "coll_rate": a["coll_rate"]})
+    best = max(table, key=lambda r: (r["success"], -r["coll_rate"], -r["rho"]))
+    source = (f"highest SR on {best['episodes']} calibration episodes per value (init states {cfg['calib_inits']}, "
+              f"one obstacle, obstacle seed {cfg['seed'] + 1}) among rho = {rhos}")
+    rpath.write_text(json.dumps({"rho": best["rho"], "source": source, "table": table}, indent=1) + "\n")
+    return best["rho"], source, table
 
 
 def run(args: argparse.Namespace) -> int:
@@ -287,32 +479,38 @@ def run(args: argparse.Namespace) -> int:
 
     if args.quick:
         print(QUICK_NOTE, file=sys.stderr)
-        tasks, inits, conds, methods = [0], [0, 1], ["one"], list(METHODS)
+        tasks, inits, conds = [0], [0, 1], ["one"]
+        todo_cells = [("one", m) for m in ("unguided", "nudge", "nudge-verifier")]
         calib_inits, calib_max = [10], 200
     else:
-        tasks, inits = _ints(args.tasks), _ints(args.inits)
-        conds, methods = args.conditions.split(","), args.methods.split(",")
+        tasks, inits, conds = _ints(args.tasks), _ints(args.inits), args.conditions.split(",")
+        todo_cells = cells(conds, args.methods)
         calib_inits, calib_max = _ints(args.calib_inits), args.max_steps
+    methods = sorted({m for _, m in todo_cells}, key=list(METHODS).index)
     policy_path = str(args.policy) if args.policy else None
     if policy_path is None and not pretrained_path().exists():
         raise FileNotFoundError(f"no shipped LIBERO policy at {pretrained_path()}; pass --policy "
                                 f"(train one with `nudge bench libero-train`)")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = {"policy": policy_path, "threads": args.threads, "seed": args.seed, "noise_seed": args.noise_seed,
-           "d_safe": args.d_safe, "rho": args.rho, "action_scale": _scale(args.action_scale),
-           "max_steps": args.max_steps, "exec_steps": args.exec_steps, "calib_inits": calib_inits,
-           "calib_max_steps": calib_max, "out": str(out), "progress": True, "kappa": args.kappa}
+    cfg = {"policy": policy_path, "threads": args.threads, "seed": args.seed, "episode_seed": args.seed,
+           "noise_seed": args.noise_seed, "d_safe": args.d_safe, "rho": args.rho, "rho_cal": None,
+           "action_scale": _scale(args.action_scale), "max_steps": args.max_steps, "exec_steps": args.exec_steps,
+           "calib_inits": calib_inits, "calib_max_steps": calib_max, "out": str(out), "kappa": args.kappa,
+           "verifier_margin": args.verifier_margin}
     t0 = time.perf_counter()
     pool = _pool(min(args.workers, len(tasks)))
+    guided = [m for m in methods if m.startswith("nudge")]
+    rho_source, rho_table = "not used", []
     try:
-        kappa_source = "given" if "nudge" in methods else "not used"
-        if "nudge" in methods and args.kappa is None:
+        kappa_source = "given" if guided else "not used"
+        if guided and args.kappa is None:
             kpath = out / "kappa.json"
             if kpath.exists():
                 cfg["kappa"] = json.loads(kpath.read_text())["kappa"]
                 kappa_source = f"{kpath.name}, from an earlier run of this folder"
             else:
+                print(f"kappa: unguided calibration episodes, tasks {tasks}, init states {calib_inits}", file=sys.stderr)
                 res = _map(pool, calibrate_job, [(cfg, t) for t in tasks])
                 norms = np.concatenate([np.asarray(r["norms"], dtype=np.float64) for r in res])
                 nz = norms[norms > 0]
@@ -324,19 +522,30 @@ def run(args: argparse.Namespace) -> int:
                 kpath.write_text(json.dumps({"kappa": cfg["kappa"], "source": kappa_source, "d_safe": args.d_safe,
                                              "action_scale": list(cfg["action_scale"])}, indent=1) + "\n")
             print(f"kappa = {cfg['kappa']:.4g} ({kappa_source})", file=sys.stderr)
+        if "nudge-cal" in methods:
+            cfg["rho_cal"], rho_source, rho_table = _calibrate_rho(pool, cfg, tasks, _floats(args.calib_rhos, ""), out)
+            print(f"nudge-cal: rho = {cfg['rho_cal']:g} ({rho_source})", file=sys.stderr)
+            if cfg["rho_cal"] == cfg["rho"]:  # the same planner as nudge: its episodes are nudge's
+                todo_cells = [(c, "nudge") if m == "nudge-cal" else (c, m) for c, m in todo_cells]
         done = {(r["task"], r["init"], r["condition"], r["method_key"]) for r in read_records(out)}
-        jobs = []
+        jobs, total = [], 0
         for t in tasks:
-            todo = [(i, c, m) for c in conds for i in inits for m in methods if (t, i, c, m) not in done]
+            todo = [(i, c, m) for c, m in dict.fromkeys(todo_cells) for i in inits if (t, i, c, m) not in done]
             if todo:
                 jobs.append((cfg, t, todo))
-        _map(pool, episodes_job, jobs)
+                total += len(todo)
+        print(f"{total} episodes to run ({len(done)} already in {out / 'episodes'})", file=sys.stderr)
+        _map(pool, episodes_job, jobs, ("libero episodes", total, out / "episodes"))
     finally:
         if pool is not None:
             pool.shutdown()
         _close_task()
-    keep = {(t, i, c, m) for t in tasks for i in inits for c in conds for m in methods}
+    keep = {(t, i, c, m) for t in tasks for i in inits for c, m in todo_cells}
     records = [r for r in read_records(out) if (r["task"], r["init"], r["condition"], r["method_key"]) in keep]
+    if "nudge-cal" in methods and cfg["rho_cal"] == cfg["rho"]:
+        cal_conds = {c for c, m in cells(conds, args.methods) if m == "nudge-cal"} if not args.quick else set()
+        records += [{**r, "method_key": "nudge-cal", "method": r["method"] + " (calibrated: the same rho)"}
+                    for r in records if r["method_key"] == "nudge" and r["condition"] in cal_conds]
     summary = summarize(records)
     from .policy import LiberoPolicy
 
@@ -345,10 +554,11 @@ def run(args: argparse.Namespace) -> int:
     record = {"command": _command(args), "machine": machine_info(), "quick": bool(args.quick),
               "policy": f"{Path(pol_path).name} ({info.get('num_demos', '?')} demos, {info.get('steps_done', '?')} steps)",
               "seed": args.seed, "noise_seed": args.noise_seed, "max_steps": args.max_steps,
-              "exec_steps": args.exec_steps, "rho": args.rho, "kappa": cfg["kappa"], "kappa_source": kappa_source,
-              "d_safe": args.d_safe, "action_scale": list(cfg["action_scale"]), "tasks": tasks, "inits": inits,
-              "conditions": conds, "methods": methods, "total_time_s": time.perf_counter() - t0,
-              "summary": summary, "episodes": records}
+              "exec_steps": args.exec_steps, "rho": args.rho, "rho_cal": cfg["rho_cal"], "rho_source": rho_source,
+              "rho_table": rho_table, "kappa": cfg["kappa"], "kappa_source": kappa_source,
+              "d_safe": args.d_safe, "verifier_margin": args.verifier_margin, "action_scale": list(cfg["action_scale"]),
+              "tasks": tasks, "inits": inits, "conditions": conds, "methods": methods,
+              "total_time_s": time.perf_counter() - t0, "summary": summary, "episodes": records}
     write(out, record)
     if args.quick:
         print(f"{QUICK_NOTE}:")
