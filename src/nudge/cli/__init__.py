@@ -4,7 +4,7 @@ Commands:
     spherize    fit collision spheres to a mesh or to a URDF's collision meshes
     serve-esdf  fuse depth frames into a voxel ESDF and serve snapshots over ZMQ
     robots      list the built-in robots and their sphere sets
-    demo        the shipped sphere-manifold policy with and without NUDGE
+    demo        the shipped policies with NUDGE (demo sphere: the table; demo libero: a GIF)
     bench       task benchmarks (nudge bench sphere, sphere-demos, sphere-train)
 
 Each command is a module with `add_arguments(parser)` and `run(args) -> int`. A command's
@@ -28,9 +28,7 @@ _DESCRIPTION = "NUDGE: whole-body obstacle avoidance for diffusion and flow poli
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``nudge`` parser with every command."""
-    from nudge.bench.sphere import demo
-
-    from . import bench, robots, serve_esdf, spherize
+    from . import bench, demo, robots, serve_esdf, spherize
 
     parser = argparse.ArgumentParser(prog="nudge", description=_DESCRIPTION)
     parser.set_defaults(command_parser=parser)
@@ -58,7 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         command_parser.error(f"unrecognized arguments: {' '.join(extra)} (see '{command_parser.prog} --help')")
     try:
         return int(args.func(args) or 0)
-    except (ValueError, OSError) as exc:  # bad values, missing / unwritable / unreadable files
+    except (ValueError, OSError, ImportError) as exc:  # bad values, files, a missing extra (says what to install)
         message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         command_parser.error(message)
     return 2  # not reached: error() exits

@@ -26,3 +26,17 @@ def test_unknown_task_lists_the_valid_ones():
     with pytest.raises(ValueError):
         task_index(10)
     assert task_index(3) == 3 and task_index("pick_up_the_butter_and_place_it_in_the_basket") == 6
+
+
+@pytest.mark.parametrize("argv", [["demo", "libero"], ["bench", "libero", "--quick"]])
+def test_the_commands_say_what_to_install(monkeypatch, capsys, argv, tmp_path):
+    """Without the extra, ``nudge demo libero`` and ``nudge bench libero`` end with one usage error line."""
+    from nudge.cli import main
+
+    monkeypatch.setitem(sys.modules, "libero.libero", None)
+    monkeypatch.setitem(sys.modules, "libero", None)
+    with pytest.raises(SystemExit) as e:
+        main(argv + ["--out", str(tmp_path)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "nudge-robotics[libero]" in err[-1] and err[-1].startswith(f"nudge {argv[0]}")

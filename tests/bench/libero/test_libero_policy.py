@@ -184,8 +184,8 @@ def test_quick_smoke(tmp_path):
 
     assert main(["bench", "libero", "--quick", "--out", str(tmp_path)]) == 0
     rec = json.loads((tmp_path / "libero.json").read_text())
-    assert rec["quick"] and {e["method_key"] for e in rec["episodes"]} == {"unguided", "nudge"}
-    assert len(rec["episodes"]) == 4 and rec["kappa"] > 0
+    assert rec["quick"] and {e["method_key"] for e in rec["episodes"]} == {"unguided", "nudge", "nudge-verifier"}
+    assert len(rec["episodes"]) == 6 and rec["kappa"] > 0
     assert "smoke test" in (tmp_path / "libero.md").read_text()
 
 
@@ -200,6 +200,38 @@ def test_summary_rates():
     assert row["episodes"] == 2 and row["success"] == 50.0 and row["coll_ep"] == 50.0
     assert row["coll_rate"] == pytest.approx(100 * 10 / 400)  # steps in contact over all steps
     assert [r["task"] for r in summarize(recs)["per_task"]] == [0, 1]
+    assert row["success_se"] == pytest.approx(100 * np.sqrt(0.5 * 0.5 / 2))
+    # CR's standard error: the ratio estimator's, from the episodes' residuals c_i - CR s_i
+    cr = 10 / 400
+    res = np.array([10 - cr * 100, 0 - cr * 300])
+    assert row["coll_rate_se"] == pytest.approx(100 * np.sqrt((res ** 2).sum() / 1 * 2) / 400)
+    assert row["ends"] == {"time limit": 2} and row["fallback_pct"] == 0.0
+
+
+def test_each_condition_runs_its_methods():
+    from nudge.bench.libero.run import METHODS, PLAN, cells
+
+    assert cells(["none", "one"], "default") == [("none", m) for m in PLAN["none"]] + [("one", m) for m in METHODS]
+    assert cells(["three"], "unguided,rail") == [("three", "unguided"), ("three", "rail")]
+    assert set(PLAN["moving"]) == {"unguided", "nudge", "nudge-verifier"}
+
+
+def test_acceptance_reads_the_bars_off_a_summary():
+    from nudge.bench.libero.results import acceptance
+
+    def row(key, cond, sr, cr, task=None):
+        r = {"method_key": key, "condition": cond, "success": sr, "coll_rate": cr}
+        return r if task is None else {**r, "task": task}
+
+    summary = {"overall": [row("unguided", "one", 30, 20), row("nudge", "one", 44, 5), row("omniguide", "one", 40, 18),
+                           row("nudge-verifier", "one", 40, 0.0)], "per_task": []}
+    got = {bar: ok for bar, ok, _ in acceptance(summary)}
+    assert got["one obstacle: NUDGE SR >= Unguided + 14"] and got["one obstacle: NUDGE CR <= Unguided CR / 4"]
+    assert got["one obstacle: NUDGE SR >= OmniGuide-style"]
+    assert got["one: NUDGE + verifier (ground truth) has no contact step"] and got["one: NUDGE + verifier SR >= NUDGE - 5"]
+    summary["overall"][1] = row("nudge", "one", 43, 5.1)
+    got = {bar: ok for bar, ok, _ in acceptance(summary)}
+    assert not got["one obstacle: NUDGE SR >= Unguided + 14"] and not got["one obstacle: NUDGE CR <= Unguided CR / 4"]
 
 
 def test_bad_arguments_are_one_line_errors():
@@ -210,7 +242,8 @@ def test_bad_arguments_are_one_line_errors():
     p = argparse.ArgumentParser()
     add_arguments(p)
     for argv, match in ((["--tasks", "12"], "--tasks"), (["--conditions", "two"], "--conditions"),
-                        (["--methods", "rail"], "--methods"), (["--calib-inits", "3"], "test init"),
+                        (["--methods", "magic"], "--methods"),
+                        (["--calib-rhos", "1.5"], "--calib-rhos"), (["--verifier-margin", "-1"], "--verifier-margin"), (["--calib-inits", "3"], "test init"),
                         (["--rho", "1.0"], "--rho"), (["--exec-steps", "11"], "--exec-steps"),
                         (["--action-scale", "1,2"], "--action-scale"), (["--workers", "0"], "--workers")):
         with pytest.raises(ValueError, match=match):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PAPER", "PAPER_LATENCY_MS", "extra_sections", "acceptance", "figures"]
+__all__ = ["PAPER", "PAPER_LATENCY_MS", "extra_sections", "acceptance", "headline", "figures"]
 
 _TASK_ORDER = ("Can", "Cheese", "Dressing", "BBQ", "Ketchup", "Tomato", "Butter", "Milk", "Pudding", "Juice")
 # method -> condition -> (SR per task, CR per task), LIBERO-Object's task order
@@ -172,6 +172,27 @@ def extra_sections(record: dict) -> str:
         lines = "\n".join(f"| {bar} | {'yes' if ok else 'no' if ok is not None else '-'} | {nums} |" for bar, ok, nums in acc)
         parts.append(f"## Acceptance bars on this run\n\n| bar | met | numbers |\n|---|---|---|\n{lines}")
     return "\n\n".join(parts) + "\n"
+
+
+def headline(record: dict) -> str:
+    """The README's block: command and machine, then one row per method and condition
+    (SR and CR with standard errors, the paper's means beside them where it has the cell)."""
+    m = record["machine"]
+    lines = [f"Command: `{record['command']}`  ",
+             f"Machine: {m['cpu']} ({m['logical_cores']} logical cores), Python {m['python']}, torch {m['torch']}, "
+             f"{m['date']}; wall time {record['total_time_s'] / 60:.0f} min.  ",
+             f"Test init states {record['inits']} of all ten tasks per cell; NUDGE: rho = {record['rho']}, "
+             f"d_safe = {record['d_safe']} m, one 128 px depth view per replan, 2 cm voxels; the paper's numbers: "
+             f"fine-tuned pi0.5, 10 init states per task.", "",
+             "| Method | Condition | Episodes | SR % | CR % | Fallback steps % | paper SR % | paper CR % |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in record["summary"]["overall"]:
+        pk = "nudge" if r["method_key"] == "nudge" else r["method_key"]
+        paper = PAPER_MEAN.get(pk, {}).get(r["condition"])
+        lines.append(f"| {r['method']} | {r['condition']} | {r['episodes']} | {r['success']:.1f} ± {r['success_se']:.1f} | "
+                     f"{r['coll_rate']:.2f} ± {r['coll_rate_se']:.2f} | {r['fallback_pct']:.1f} | "
+                     f"{paper[0] if paper else '-'} | {paper[1] if paper else '-'} |")
+    return "\n".join(lines) + "\n"
 
 
 def figures(record: dict, out: Path) -> list[Path]:

@@ -436,6 +436,7 @@ def write(out: Path, record: dict, figures: bool = True) -> None:
           f"{record['total_time_s']:.0f} s.\n\n"
           f"{tables(record['summary'])}\n\n{report.extra_sections(record)}")
     (out / "libero.md").write_text(md)
+    (out / "headline.md").write_text("# LIBERO-Object headline\n\n" + report.headline(record))
     if figures and not record.get("quick"):
         report.figures(record, out)
 

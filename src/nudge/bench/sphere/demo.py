@@ -34,9 +34,10 @@ DESCRIPTION = (f"The shipped sphere-manifold policy on 20 episodes of the benchm
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=20, help="episodes of the benchmark's scene (default 20)")
-    p.add_argument("--rho", type=float, default=0.15,
-                   help="NUDGE scale (default 0.15, from the benchmark's rho sweep)")
-    p.add_argument("--out", type=Path, default=Path("out/demo"), help="folder for the figures (default out/demo)")
+    p.add_argument("--rho", type=float, default=None,
+                   help="NUDGE scale (default: 0.15 for the sphere demo, from the benchmark's rho sweep; 0.85 for "
+                        "the libero demo, the paper's)")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="folder for the figures / GIF (default out/demo)")
     p.add_argument("--no-figures", action="store_true", help="print the table only")
 
 
@@ -44,6 +45,8 @@ def check_arguments(args: argparse.Namespace) -> None:
     """Raise ``ValueError`` with a one-line message for arguments the demo cannot run."""
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.rho is None:
+        args.rho = 0.15
     if not (math.isfinite(args.rho) and args.rho >= 0):
         raise ValueError(f"--rho must be a finite number >= 0 (0 = no guidance), got {args.rho}")
 
