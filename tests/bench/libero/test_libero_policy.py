@@ -249,3 +249,19 @@ def test_bad_arguments_are_one_line_errors():
         with pytest.raises(ValueError, match=match):
             check_arguments(p.parse_args(argv))
     check_arguments(p.parse_args([]))
+
+
+def test_resume_reuses_only_records_with_the_same_settings():
+    """A changed d_safe reruns the NUDGE cells; the policy alone, OmniGuide-style and the
+    RAIL-style filter do not depend on it and are reused."""
+    from nudge.bench.libero.policy import FITTED_SCALE
+    from nudge.bench.libero.run import METHODS, settings
+
+    cfg = {"policy": None, "max_steps": 280, "exec_steps": 5, "noise_seed": 0, "episode_seed": 0,
+           "action_scale": FITTED_SCALE, "rho": 0.85, "rho_cal": 0.7, "kappa": 0.0066, "d_safe": 0.03,
+           "verifier_margin": 0.02}
+    other = {**cfg, "d_safe": 0.02}
+    changed = {m for m in METHODS if settings(m, cfg) != settings(m, other)}
+    assert changed == {m for m in METHODS if m.startswith("nudge")}
+    assert settings("rail", cfg) != settings("rail", {**cfg, "verifier_margin": 0.01})
+    assert settings("unguided", cfg) != settings("unguided", {**cfg, "noise_seed": 1})

@@ -15,8 +15,11 @@ states with other obstacle draws (obstacle seed ``--seed + 1``), and the rho wit
 highest success (ties: the lower contact rate, then the smaller rho) is ``nudge-cal``'s,
 saved to ``<out>/rho.json`` with every calibration record.
 
-Each finished episode is appended to ``<out>/episodes/task<k>.jsonl`` at once; a rerun
-with the same ``--out`` skips the episodes already there (resumable). ``--workers N``
+Each finished episode is appended to ``<out>/episodes/task<k>.jsonl`` at once, with the
+settings its method depends on (:func:`settings`); a rerun with the same ``--out`` skips
+the episodes already there with the same settings (resumable; a changed ``--d-safe``
+reruns the NUDGE cells and keeps the others, and kappa / rho are recalibrated when what
+they were calibrated for changed). ``--workers N``
 runs whole tasks in N processes (each builds a task's env once). At the end
 ``<out>/libero.json`` (every record, the summary, kappa, command, machine) and
 ``<out>/libero.md`` (tables) are written.
@@ -219,6 +222,27 @@ def calibrate_job(cfg: dict, task_index: int) -> dict:
             "records": [r.to_dict() for r in records]}
 
 
+_SETTINGS = {  # the run settings each method's episodes depend on (beyond policy, seeds and step budget)
+    "unguided": (), "omniguide": (), "rail": ("verifier_margin",),
+    "nudge": ("rho", "kappa", "d_safe"), "nudge-cal": ("rho_cal", "kappa", "d_safe"),
+    "nudge-verifier": ("rho", "kappa", "d_safe", "verifier_margin"),
+    "nudge-verifier-esdf": ("rho", "kappa", "d_safe", "verifier_margin"),
+    "nudge-held": ("rho", "kappa", "d_safe"),
+}
+_GLOBAL = ("policy", "max_steps", "exec_steps", "noise_seed", "episode_seed", "action_scale")
+
+
+def settings(key: str, cfg: dict) -> dict:
+    """What episode records of method ``key`` were run with: a resumed run reuses only the
+    records whose settings equal the current ones (others stay in the files, unused)."""
+    out = {k: cfg[k] for k in _GLOBAL + _SETTINGS[key]}
+    out["action_scale"] = [round(float(v), 6) for v in out["action_scale"]]
+    for k in ("kappa", "rho", "rho_cal", "d_safe", "verifier_margin"):
+        if k in out and out[k] is not None:
+            out[k] = round(float(out[k]), 8)
+    return out
+
+
 def make_planner(key: str, cfg: dict, policy, robot):
     """The planner of method ``key`` (:data:`METHODS`) from the run's settings."""
     from .methods import NudgeVerified, OmniGuideStyle, RailStyle
@@ -264,6 +288,7 @@ def episodes_job(cfg: dict, task_index: int, todo: list, path: str | None = None
         rec = run_episode(task, planners[method], policy, init, cond, cfg["episode_seed"], cfg["noise_seed"],
                           cfg["max_steps"], cfg["exec_steps"]).to_dict()
         rec["method_key"] = method
+        rec["settings"] = settings(method, cfg)
         with open(path, "a") as f:
             f.write(json.dumps(rec) + "\n")
     return len(todo)
@@ -444,12 +469,19 @@ def write(out: Path, record: dict, figures: bool = True) -> None:
 def _calibrate_rho(pool, cfg: dict, tasks: list[int], rhos: list[float], out: Path) -> tuple[float, str, list]:
     """NUDGE at each rho on the calibration episodes (module doc); cached in ``<out>/rho.json``."""
     rpath = out / "rho.json"
+    key = {"kappa": cfg["kappa"], "d_safe": cfg["d_safe"], "rhos": list(rhos), "calib_inits": list(cfg["calib_inits"])}
     if rpath.exists():
         saved = json.loads(rpath.read_text())
-        return saved["rho"], f"{rpath.name}, from an earlier run of this folder", saved.get("table", [])
+        if saved.get("for") == key:
+            return saved["rho"], f"{rpath.name}, from an earlier run of this folder", saved.get("table", [])
     folder = out / "calibration"
     jobs, total = [], 0
-    done = {(r["task"], r["init"], r["rho"]) for r in _read(folder)} if folder.exists() else set()
+    done = set()
+    for f in folder.glob("task*_rho*.jsonl") if folder.exists() else ():
+        rho = float(f.stem.split("_rho")[1])
+        c = {**cfg, "rho": rho, "episode_seed": cfg["seed"] + 1}
+        done |= {(r["task"], r["init"], rho) for r in map(json.loads, f.read_text().splitlines())
+                 if r.get("settings") == settings("nudge", c)}
     for rho in rhos:
         c = {**cfg, "rho": rho, "episode_seed": cfg["seed"] + 1}
         for t in tasks:
@@ -461,7 +493,9 @@ def _calibrate_rho(pool, cfg: dict, tasks: list[int], rhos: list[float], out: Pa
     recs = []
     for f in sorted(folder.glob("task*_rho*.jsonl")):
         rho = float(f.stem.split("_rho")[1])
-        recs.extend({**json.loads(line), "rho": rho} for line in f.read_text().splitlines() if line.strip())
+        c = {**cfg, "rho": rho, "episode_seed": cfg["seed"] + 1}
+        recs.extend({**r, "rho": rho} for r in map(json.loads, f.read_text().splitlines())
+                    if r.get("settings") == settings("nudge", c))
     table = []
     for rho in rhos:
         rs = [r for r in recs if r["rho"] == rho and r["task"] in tasks]
@@ -470,7 +504,7 @@ def _calibrate_rho(pool, cfg: dict, tasks: list[int], rhos: list[float], out: Pa
     best = max(table, key=lambda r: (r["success"], -r["coll_rate"], -r["rho"]))
     source = (f"highest SR on {best['episodes']} calibration episodes per value (init states {cfg['calib_inits']}, "
               f"one obstacle, obstacle seed {cfg['seed'] + 1}) among rho = {rhos}")
-    rpath.write_text(json.dumps({"rho": best["rho"], "source": source, "table": table}, indent=1) + "\n")
+    rpath.write_text(json.dumps({"rho": best["rho"], "source": source, "table": table, "for": key}, indent=1) + "\n")
     return best["rho"], source, table
 
 
@@ -507,9 +541,12 @@ def run(args: argparse.Namespace) -> int:
         kappa_source = "given" if guided else "not used"
         if guided and args.kappa is None:
             kpath = out / "kappa.json"
-            if kpath.exists():
-                cfg["kappa"] = json.loads(kpath.read_text())["kappa"]
-                kappa_source = f"{kpath.name}, from an earlier run of this folder"
+            saved = json.loads(kpath.read_text()) if kpath.exists() else {}
+            same = (saved.get("d_safe") == args.d_safe and saved.get("calib_inits", list(calib_inits)) == list(calib_inits)
+                    and saved.get("action_scale") == list(cfg["action_scale"]))
+            if same:
+                cfg["kappa"] = saved["kappa"]
+                kappa_source = saved.get("source", f"{kpath.name}, from an earlier run of this folder")
             else:
                 print(f"kappa: unguided calibration episodes, tasks {tasks}, init states {calib_inits}", file=sys.stderr)
                 res = _map(pool, calibrate_job, [(cfg, t) for t in tasks])
@@ -521,6 +558,7 @@ def run(args: argparse.Namespace) -> int:
                 kappa_source = (f"median of {nz.size} non-zero of {norms.size} chunk gradients, tasks {tasks}, "
                                 f"init states {calib_inits}, one obstacle")
                 kpath.write_text(json.dumps({"kappa": cfg["kappa"], "source": kappa_source, "d_safe": args.d_safe,
+                                             "calib_inits": list(calib_inits),
                                              "action_scale": list(cfg["action_scale"])}, indent=1) + "\n")
             print(f"kappa = {cfg['kappa']:.4g} ({kappa_source})", file=sys.stderr)
         if "nudge-cal" in methods:
@@ -528,7 +566,13 @@ def run(args: argparse.Namespace) -> int:
             print(f"nudge-cal: rho = {cfg['rho_cal']:g} ({rho_source})", file=sys.stderr)
             if cfg["rho_cal"] == cfg["rho"]:  # the same planner as nudge: its episodes are nudge's
                 todo_cells = [(c, "nudge") if m == "nudge-cal" else (c, m) for c, m in todo_cells]
-        done = {(r["task"], r["init"], r["condition"], r["method_key"]) for r in read_records(out)}
+        have = read_records(out)
+        done = {(r["task"], r["init"], r["condition"], r["method_key"]) for r in have
+                if r.get("settings") == settings(r["method_key"], cfg)}
+        stale = sum(r.get("settings") != settings(r["method_key"], cfg) for r in have if r["method_key"] in METHODS)
+        if stale:
+            print(f"{stale} episodes in {out / 'episodes'} were run with other settings (d_safe, rho, kappa, ...): "
+                  f"kept in the files, not used", file=sys.stderr)
         jobs, total = [], 0
         for t in tasks:
             todo = [(i, c, m) for c, m in dict.fromkeys(todo_cells) for i in inits if (t, i, c, m) not in done]
@@ -542,7 +586,8 @@ def run(args: argparse.Namespace) -> int:
             pool.shutdown()
         _close_task()
     keep = {(t, i, c, m) for t in tasks for i in inits for c, m in todo_cells}
-    records = [r for r in read_records(out) if (r["task"], r["init"], r["condition"], r["method_key"]) in keep]
+    records = [r for r in read_records(out) if (r["task"], r["init"], r["condition"], r["method_key"]) in keep
+               and r.get("settings") == settings(r["method_key"], cfg)]
     if "nudge-cal" in methods and cfg["rho_cal"] == cfg["rho"]:
         cal_conds = {c for c, m in cells(conds, args.methods) if m == "nudge-cal"} if not args.quick else set()
         records += [{**r, "method_key": "nudge-cal", "method": r["method"] + " (calibrated: the same rho)"}
