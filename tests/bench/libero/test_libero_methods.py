@@ -153,3 +153,25 @@ def test_object_spheres_cover_the_carton_and_ride_on_the_hand_from_grasp_to_rele
     assert ep.success and len(held) > 20
     assert max(held) < 0.05            # the spheres' centroid stays on the carton while it is carried
     assert h.grasps == 1
+
+
+def test_prefix_fallback_runs_the_checked_steps_then_holds(task, policy):
+    _settle(task, 0, "one")
+    robot = task.robot
+    f = ChunkFilter(robot, policy.decoder(robot, action_scale=FITTED_SCALE), "truth", margin=0.02, fallback="prefix")
+    f.begin_episode(task)
+    o = np.asarray(task.obstacles[0].center)
+    d = o - _grip(task)
+    gap = np.linalg.norm(d) - task.obstacles[0].radius
+    # four steps away from the obstacle (safe), then six fast ones toward it (past the start: unsafe)
+    a = np.zeros((10, 7))
+    a[:4, :3] = -0.5 * d / np.linalg.norm(d)
+    a[4:, :3] = 1.0 * d / np.linalg.norm(d)
+    a[:, 6] = -1.0
+    A = policy.normalizer.normalize(torch.as_tensor(a, dtype=torch.float32))[None]
+    acts = finish_chunk(policy, A)
+    out, ok = f(task, A, acts)
+    assert not ok, f"the chunk should end within the margin (gap {gap:.3f} m)"
+    n = int(np.argmax(np.all(out[:, :6] == 0, axis=1)))  # the first hold step
+    assert 4 <= n < 10 and np.array_equal(out[:n], acts[:n]) and np.all(out[n:, :6] == 0)
+    assert f.rejected_in_row == 0 and not f.stop and f.episode_stats()["prefix_replans"] == 1

@@ -24,7 +24,9 @@ All of them plan with the same policy, noise and decoder as :class:`~.rollout.Nu
   in a row the episode ends (``end = "frozen"``: RAIL's exhausted backup search).
 * :class:`RailStyle`: the unguided chunk through the ground-truth filter.
 * :class:`NudgeVerified`: the NUDGE-guided chunk through the filter (the paper's future
-  work): the fallback runs only where guidance did not clear the chunk.
+  work): the fallback runs only where guidance did not clear the chunk, and it is the
+  chunk's checked prefix (``fallback="prefix"``: the steps before the first unsafe one,
+  then hold), so the robot keeps moving up to where the check stops it.
 
 Every planner keeps ``timing`` (seconds summed over replans: ``view_s``, ``esdf_s``,
 ``sample_s``, ``check_s``; ``n`` replans) and, for the filters, per-episode counts
@@ -87,12 +89,20 @@ class ChunkFilter:
         held_object: check the grasped object too: while it is held (:class:`~.held.HeldObject`'s
             rule) its fitted spheres ride on the hand beside the robot's own (default True;
             the held object's contacts count in CR).
+        fallback: ``"backup"`` (RAIL-style: a failing chunk is replaced whole) or ``"prefix"``
+            (its checked prefix, the steps before the first unsafe one, runs, then the robot
+            holds; the backup only when its first step fails): the robot moves up to where
+            the check stops it instead of freezing where the whole chunk was refused.
     """
 
     def __init__(self, robot, decoder, check: str = "truth", margin: float = 0.02, substeps: int = 2,
-                 hold_limit: int = HOLD_LIMIT, exec_steps: int = 5, held_object: bool = True) -> None:
+                 hold_limit: int = HOLD_LIMIT, exec_steps: int = 5, held_object: bool = True,
+                 fallback: str = "backup") -> None:
         from .held import HeldObject
 
+        if fallback not in ("backup", "prefix"):
+            raise ValueError(f"fallback must be 'backup' or 'prefix', got {fallback!r}")
+        self.fallback = fallback
         self.held = HeldObject() if held_object else None
         if check not in ("truth", "esdf"):
             raise ValueError(f"check must be 'truth' (the simulator's obstacles) or 'esdf' (the replan's map), "
@@ -118,8 +128,10 @@ class ChunkFilter:
         with torch.inference_mode():
             q, _ = self.decoder(A.to(torch.float32), q_t)
             robot = self.robot if self.held is None else self.held.robot(task, self.robot)
-            safe = bool(SafetyFilter(robot, world, margin=self.margin, substeps=self.substeps, relative=True)
-                        .is_safe(q, q_t)[0])
+            step_ok = SafetyFilter(robot, world, margin=self.margin, substeps=self.substeps, relative=True) \
+                .step_safe(q, q_t)[0]
+        safe = bool(step_ok.all())
+        n_ok = int(torch.cumprod(step_ok.long(), 0).sum())  # the checked prefix's length
         self.stats["checked"] += 1
         if safe:
             self.rejected_in_row = 0
@@ -128,12 +140,19 @@ class ChunkFilter:
             self.gripper = float(actions[self.exec_steps - 1, 6])
             return actions, True
         self.stats["rejected"] += 1
-        self.rejected_in_row += 1
+        moving = self.fallback == "prefix" and n_ok > 0
+        self.rejected_in_row = 0 if moving else self.rejected_in_row + 1  # a prefix that runs is not a hold
         self.stop = self.rejected_in_row >= self.hold_limit
         k = self.exec_steps
         hold = np.zeros_like(actions)
         hold[:, 6] = self.gripper
-        if self.backup is not None:
+        if moving:  # the checked prefix, then hold where it ends
+            hold[:n_ok] = actions[:n_ok]
+            hold[n_ok:, 6] = actions[n_ok - 1, 6]
+            rest = actions[k:n_ok]
+            self.backup = rest.copy() if len(rest) else None
+            self.stats["prefix"] = self.stats.get("prefix", 0) + 1
+        elif self.backup is not None:
             n = min(len(self.backup), len(hold))
             hold[:n] = self.backup[:n]
             hold[n:, 6] = self.backup[n - 1, 6]
@@ -143,7 +162,10 @@ class ChunkFilter:
         return hold, False
 
     def episode_stats(self) -> dict:
-        return {"rejected_replans": self.stats["rejected"], "checked_replans": self.stats["checked"]}
+        out = {"rejected_replans": self.stats["rejected"], "checked_replans": self.stats["checked"]}
+        if self.fallback == "prefix":
+            out["prefix_replans"] = self.stats.get("prefix", 0)
+        return out
 
 
 class RailStyle(Nudge):
@@ -181,9 +203,10 @@ class NudgeVerified(Nudge):
     """NUDGE's guided chunk, then the :class:`ChunkFilter` (ground truth or the ESDF)."""
 
     def __init__(self, policy: LiberoPolicy, rho: float | None = None, kappa: float | None = None, *,
-                 check: str = "truth", margin: float = 0.02, exec_steps: int = 5, **kw) -> None:
+                 check: str = "truth", margin: float = 0.02, exec_steps: int = 5, fallback: str = "prefix",
+                 **kw) -> None:
         super().__init__(policy, rho, kappa, **kw)
-        self.filter = ChunkFilter(self.robot, self.decoder, check, margin, exec_steps=exec_steps)
+        self.filter = ChunkFilter(self.robot, self.decoder, check, margin, exec_steps=exec_steps, fallback=fallback)
         self.name = f"{self.name} + verifier ({'ground truth' if check == 'truth' else 'ESDF'})"
 
     def begin_episode(self, task) -> None:
