@@ -288,3 +288,21 @@ def test_empty_trajectories_give_empty_results(robot, world, shape, substeps):
     value, grad = cost(q, torch.zeros(shape[0], 7))
     assert value.shape == shape[:1] and grad.shape == shape
     assert cost.diagnostics(q).clearance.shape == (*shape[:2], robot.n_spheres)
+
+
+def test_a_band_narrower_than_d_safe_plus_radius_is_reported():
+    """Beyond a voxel map's band every sphere reads clearance band - r: a d_safe above that
+    would push spheres far from anything; the cost says so when it is built."""
+    import warnings
+
+    from nudge.world import VoxelESDF
+
+    robot = nudge.load_robot("panda")
+    r_max = max(s.radius for s in robot.spheres)
+    esdf = VoxelESDF(torch.full((4, 4, 4), 0.1), (0.0, 0.0, 0.0), 0.05, 0.1)
+    with pytest.warns(UserWarning, match="band"):
+        nudge.CollisionCost(robot, esdf, d_safe=0.1 - r_max + 0.005)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        nudge.CollisionCost(robot, esdf, d_safe=0.1 - r_max - 0.005)
+        nudge.CollisionCost(robot, nudge.world.Sphere((0, 0, 0), 0.1), d_safe=0.5)  # analytic: no band

@@ -103,6 +103,7 @@ class CollisionCost:
         self.world = world
         self.d_safe = float(d_safe)
         self.substeps = substeps
+        _warn_if_band_too_narrow(robot, world, self.d_safe)
         self._threshold = ConstCache(functools.partial(_threshold, robot, self.d_safe))  # [S] d_safe + r
         self._interp: dict[int, ConstCache[torch.Tensor]] = {}  # per chunk length
 
@@ -238,3 +239,21 @@ class _CostFunction(torch.autograd.Function):
     def backward(ctx, grad_value):  # type: ignore[override]
         (grad_q,) = ctx.saved_tensors
         return grad_value[..., None, None] * grad_q, None, None
+
+
+def _warn_if_band_too_narrow(robot: Robot, world: SDF, d_safe: float) -> None:
+    """A truncated field (``world.band``, e.g. a :class:`~nudge.world.VoxelESDF`) reads
+    ``band`` everywhere beyond it, outside its grid included: a sphere of radius ``r`` there
+    has clearance ``band - r``. When that is below ``d_safe`` every such sphere gets a
+    constant, spurious cost; say so once, at construction."""
+    band = getattr(world, "band", None)
+    if band is None or robot.n_spheres == 0:
+        return
+    r_max = max(float(s.radius) for s in robot.spheres)
+    if d_safe + r_max > float(band):
+        import warnings
+
+        warnings.warn(f"d_safe ({d_safe:g} m) + the largest sphere radius ({r_max:g} m) exceeds the field's band "
+                      f"({float(band):g} m): spheres beyond the band (or outside the grid) read clearance "
+                      f"{float(band) - r_max:.3f} m < d_safe and are pushed for nothing; build the map with "
+                      f"band >= {d_safe + r_max:.3f}", stacklevel=3)
