@@ -20,7 +20,7 @@ __all__ = ["DEMO_KAPPA", "add_arguments", "run"]
 
 # kappa of the committed benchmark run (benchmarks/results/libero/kappa.json: the median
 # l_inf gradient norm over the unguided policy's chunks on calibration init states 10-11
-# of all ten tasks, one obstacle, d_safe = 0.03 m)
+# of all ten tasks, one obstacle, d_safe = 0.02 m, the default)
 DEMO_KAPPA = 0.006577
 
 
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     task, policy = LiberoTask(args.task), load_pretrained()
     print(f"task {args.task} ({TASKS[args.task]}), init state {args.init}, {args.condition} obstacle(s); "
           f"built in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    planners = [Nudge(policy, rho, DEMO_KAPPA, d_safe=0.03, action_scale=FITTED_SCALE, robot=task.robot)]
+    planners = [Nudge(policy, rho, DEMO_KAPPA, action_scale=FITTED_SCALE, robot=task.robot)]
     if args.unguided:
         planners.append(Unguided(policy))
     try:

@@ -47,10 +47,11 @@ import nudge
 
 from .policy import HORIZON, NOMINAL_SCALE, LiberoPolicy, state_vector
 
-__all__ = ["EXEC_STEPS", "MAX_STEPS", "Planner", "PlannerBase", "finish_chunk", "Unguided", "Nudge", "EpisodeRecord", "run_episode", "noise_seed",
+__all__ = ["EXEC_STEPS", "D_SAFE", "MAX_STEPS", "Planner", "PlannerBase", "finish_chunk", "Unguided", "Nudge", "EpisodeRecord", "run_episode", "noise_seed",
            "calibrate", "grad_norms"]
 
 EXEC_STEPS = 5
+D_SAFE = 0.02  # the cost's margin (m), chosen on calibration episodes among 0.01 / 0.02 / 0.03 (docs/libero.md)
 MAX_STEPS = 280  # LIBERO's own evaluation budget for libero_object (openpi uses the same)
 
 
@@ -132,7 +133,7 @@ class Nudge(PlannerBase):
     """
 
     def __init__(self, policy: LiberoPolicy, rho: float | None = None, kappa: float | None = None, *,
-                 w: float | None = None, d_safe: float = 0.03, action_scale: Sequence[float] = NOMINAL_SCALE,
+                 w: float | None = None, d_safe: float = D_SAFE, action_scale: Sequence[float] = NOMINAL_SCALE,
                  schedule="all", robot=None, held=None) -> None:
         from .robot import libero_robot
 
@@ -289,7 +290,7 @@ def grad_norms(cost: "nudge.CollisionCost", decoder, A: torch.Tensor, q_t: torch
 
 
 def calibrate(task, policy: LiberoPolicy, inits: Sequence[int], condition: str = "one", seed: int = 0,
-              noise_seed_: int = 0, d_safe: float = 0.03, action_scale: Sequence[float] = NOMINAL_SCALE,
+              noise_seed_: int = 0, d_safe: float = D_SAFE, action_scale: Sequence[float] = NOMINAL_SCALE,
               max_steps: int = MAX_STEPS) -> tuple["nudge.KappaCalibration", list[EpisodeRecord], torch.Tensor]:
     """kappa (SPEC section 3) on calibration episodes of one task: the unguided policy's
     rollouts from ``inits`` (never test init states), every planned chunk scored against

@@ -93,7 +93,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the RAIL-style check's sphere clearance in m (default 0.02: the EEF decoder's p95 "
                         "error over 5 executed steps is about 1.4 cm)")
     p.add_argument("--rho", type=float, default=0.85, help="NUDGE's normalized weight (default 0.85, the paper's)")
-    p.add_argument("--d-safe", type=float, default=0.03, help="the cost's margin in m (default 0.03)")
+    p.add_argument("--d-safe", type=float, default=0.02,
+                   help="the cost's margin in m (default 0.02, chosen on calibration episodes among 0.01 / 0.02 / 0.03)")
     p.add_argument("--kappa", type=float, default=None, help="skip calibration and use this kappa")
     p.add_argument("--calib-inits", default="10,11", help="non-test init states for kappa and rho (default 10,11)")
     p.add_argument("--action-scale", default="fitted",

@@ -153,7 +153,9 @@ def main(argv=None) -> int:
             raise SystemExit(f"no {kpath}: pass --kappa or run `nudge bench libero --out {args.out}` first")
         kappa = json.loads(kpath.read_text())["kappa"]
     task, policy = LiberoTask(args.task), load_pretrained()
-    cfg = {"action_scale": FITTED_SCALE, "d_safe": 0.03, "kappa": kappa, "rho": args.rho, "rho_cal": args.rho,
+    from .rollout import D_SAFE
+
+    cfg = {"action_scale": FITTED_SCALE, "d_safe": D_SAFE, "kappa": kappa, "rho": args.rho, "rho_cal": args.rho,
            "verifier_margin": 0.02, "exec_steps": 5}
     videos = []
     args.out.mkdir(parents=True, exist_ok=True)
