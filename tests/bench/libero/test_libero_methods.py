@@ -175,3 +175,19 @@ def test_prefix_fallback_runs_the_checked_steps_then_holds(task, policy):
     n = int(np.argmax(np.all(out[:, :6] == 0, axis=1)))  # the first hold step
     assert 4 <= n < 10 and np.array_equal(out[:n], acts[:n]) and np.all(out[n:, :6] == 0)
     assert f.rejected_in_row == 0 and not f.stop and f.episode_stats()["prefix_replans"] == 1
+
+
+def test_episode_video_frames_and_gif(task, policy, tmp_path):
+    """Two short recorded episodes (the video camera is made once and reused beside the
+    depth camera), frames of the asked size, a GIF that reads back."""
+    from PIL import Image
+
+    from nudge.bench.libero.video import record_episode, write_gif
+
+    planner = Nudge(policy, rho=0.85, kappa=0.005, action_scale=FITTED_SCALE, robot=task.robot)
+    for _ in range(2):
+        v = record_episode(task, planner, policy, 0, "one", every=2, size=96, max_steps=10)
+        assert len(v.frames) >= 5 and v.frames[0].shape == (96, 96, 3) and v.record.steps == 10
+    path = write_gif(v, tmp_path / "ep.gif")
+    with Image.open(path) as im:
+        assert im.size == (96, 96) and im.n_frames == len(v.frames)

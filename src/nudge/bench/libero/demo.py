@@ -21,7 +21,7 @@ __all__ = ["DEMO_KAPPA", "add_arguments", "run"]
 # kappa of the committed benchmark run (benchmarks/results/libero/kappa.json: the median
 # l_inf gradient norm over the unguided policy's chunks on calibration init states 10-11
 # of all ten tasks, one obstacle, d_safe = 0.02 m, the default)
-DEMO_KAPPA = 0.006577
+DEMO_KAPPA = 0.004905
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -278,6 +278,18 @@ class LiberoTask:
         """A :class:`~.camera.CameraView` of the current state."""
         return self.camera.render(self.data, rgb=rgb)
 
+    def video_camera(self, width: int, height: int, camera: str | None = None):
+        """A second :class:`~.camera.DepthCamera` (RGB for videos) of ``camera`` (default the
+        depth camera's) at another size, made once per size and closed with the task: GL
+        contexts made and freed per episode beside the depth camera's corrupt its readback."""
+        from .camera import DepthCamera
+
+        key = (camera or self.camera.camera, int(width), int(height))
+        cams = self.__dict__.setdefault("_video_cameras", {})
+        if key not in cams:
+            cams[key] = DepthCamera(self.model, key[0], key[1], key[2], self.geom_label)
+        return cams[key]
+
     def esdf(self, view=None, frame: str = "base", self_filter: bool = True, **kwargs):
         """The ESDF of one view (:func:`.camera.esdf_from_view`); by default in the robot's
         base frame (what ``CollisionCost(task.robot, esdf)`` needs) and self-filtered at
@@ -290,6 +302,8 @@ class LiberoTask:
         return esdf_from_view(view, frame=frame, T_world_base=self.T_world_base, **kwargs)
 
     def close(self) -> None:
+        for cam in self.__dict__.pop("_video_cameras", {}).values():
+            cam.close()
         self.camera.close()
         self.monitor.uninstall()
         self.env.close()

@@ -10,7 +10,7 @@ with robot-obstacle contact (MuJoCo). ::
     python -m nudge.bench.libero.video --out benchmarks/results/libero --task 0 --init 0 \\
         --methods unguided,nudge,nudge-verifier
 
-writes ``libero_<method>.gif`` per method and ``libero_episodes.png`` (a strip of frames
+writes ``libero_<method>.gif`` per method and ``libero_episodes.jpg`` (a strip of frames
 per method) into ``--out``; kappa comes from ``<out>/kappa.json`` (a benchmark run's
 calibration) or ``--kappa``.
 """
@@ -27,7 +27,7 @@ import torch
 
 __all__ = ["EpisodeVideo", "record_episode", "write_gif", "strip_figure", "main"]
 
-SIZE = 256
+SIZE = 192
 
 
 class EpisodeVideo:
@@ -46,15 +46,14 @@ def _project(points_world: np.ndarray, K, T_world_camera: np.ndarray) -> np.ndar
 
 
 def record_episode(task, planner, policy, init: int, condition: str = "one", seed: int = 0, noise_seed: int = 0,
-                   every: int = 2, size: int = SIZE, max_steps: int | None = None) -> EpisodeVideo:
+                   every: int = 3, size: int = SIZE, max_steps: int | None = None) -> EpisodeVideo:
     """Run one episode (:func:`~.rollout.run_episode`) and keep every ``every``-th frame."""
     from PIL import Image, ImageDraw
 
-    from .camera import DepthCamera
     from .robot import grip_pose
     from .rollout import MAX_STEPS, run_episode
 
-    cam = DepthCamera(task.model, task.camera.camera, size, size, task.geom_label)
+    cam = task.video_camera(size, size)
     from .policy import FITTED_SCALE
 
     decoder = getattr(planner, "decoder", None) or policy.decoder(task.robot, action_scale=FITTED_SCALE)
@@ -84,11 +83,8 @@ def record_episode(task, planner, policy, init: int, condition: str = "one", see
         d.text((6, 4), f"{planner.name}  step {step}", fill=(255, 255, 255))
         frames.append(np.asarray(img))
 
-    try:
-        rec = run_episode(task, planner, policy, init, condition, seed, noise_seed,
-                          max_steps if max_steps is not None else MAX_STEPS, on_replan=on_replan, on_step=on_step)
-    finally:
-        cam.close()
+    rec = run_episode(task, planner, policy, init, condition, seed, noise_seed,
+                      max_steps if max_steps is not None else MAX_STEPS, on_replan=on_replan, on_step=on_step)
     return EpisodeVideo(frames, rec, planner.name)
 
 
@@ -109,7 +105,7 @@ def strip_figure(videos: list[EpisodeVideo], path: str | Path, n: int = 6) -> Pa
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(videos), n, figsize=(2.2 * n, 2.4 * len(videos)), squeeze=False)
+    fig, axes = plt.subplots(len(videos), n, figsize=(1.9 * n, 2.05 * len(videos)), squeeze=False)
     for row, v in enumerate(videos):
         idx = np.linspace(0, len(v.frames) - 1, n).round().astype(int) if v.frames else []
         for col in range(n):
@@ -120,9 +116,9 @@ def strip_figure(videos: list[EpisodeVideo], path: str | Path, n: int = 6) -> Pa
         r = v.record
         axes[row, 0].set_title(f"{v.method}: {'success' if r.success else 'failure'}, {r.contact_steps} contact "
                                f"steps of {r.steps}", fontsize=8, loc="left")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.01, right=0.99, top=0.96, bottom=0.01, wspace=0.03, hspace=0.18)
     path = Path(path)
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=80, pil_kwargs={"quality": 85} if path.suffix.lower() in (".jpg", ".jpeg") else None)
     plt.close(fig)
     return path
 
@@ -134,9 +130,10 @@ def main(argv=None) -> int:
     p.add_argument("--init", type=int, default=0)
     p.add_argument("--condition", default="one")
     p.add_argument("--methods", default="unguided,omniguide,rail,nudge,nudge-verifier")
+    p.add_argument("--fps", type=int, default=7, help="GIF frames per second (default 7)")
     p.add_argument("--kappa", type=float, default=None, help="default: <out>/kappa.json")
     p.add_argument("--rho", type=float, default=0.85)
-    p.add_argument("--every", type=int, default=2, help="keep every k-th control step (default 2)")
+    p.add_argument("--every", type=int, default=3, help="keep every k-th control step (default 3)")
     args = p.parse_args(argv)
     import os
 
@@ -163,12 +160,12 @@ def main(argv=None) -> int:
         for key in args.methods.split(","):
             v = record_episode(task, make_planner(key, cfg, policy, task.robot), policy, args.init, args.condition,
                                every=args.every)
-            write_gif(v, args.out / f"libero_{key}.gif")
+            write_gif(v, args.out / f"libero_{key}.gif", fps=args.fps)
             videos.append(v)
             r = v.record
             print(f"{v.method}: success {r.success}, {r.contact_steps} contact steps of {r.steps}, "
                   f"{len(v.frames)} frames -> {args.out / f'libero_{key}.gif'}", file=sys.stderr)
-        strip_figure(videos, args.out / "libero_episodes.png")
+        strip_figure(videos, args.out / "libero_episodes.jpg")
     finally:
         task.close()
     return 0
