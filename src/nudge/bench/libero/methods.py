@@ -71,8 +71,8 @@ class OmniGuideStyle(Nudge):
         self.scale, self.eef_threshold, self.wrist_threshold = float(scale), float(eef_threshold), float(wrist_threshold)
         self.name = "OmniGuide-style"
 
-    def make_guide(self, esdf) -> nudge.Guide:
-        return omniguide_style(self.robot, esdf, self.decoder, scale=self.scale, eef_threshold=self.eef_threshold,
+    def make_guide(self, esdf, robot) -> nudge.Guide:
+        return omniguide_style(robot, esdf, self.decoder, scale=self.scale, eef_threshold=self.eef_threshold,
                                wrist_threshold=self.wrist_threshold)
 
 

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..report import markdown_table
+
 __all__ = ["PAPER", "PAPER_LATENCY_MS", "extra_sections", "acceptance", "headline", "figures"]
 
 _TASK_ORDER = ("Can", "Cheese", "Dressing", "BBQ", "Ketchup", "Tomato", "Butter", "Milk", "Pudding", "Juice")
@@ -27,9 +29,17 @@ PAPER = {
     "nudge": {"one": ([100, 60, 40, 10, 0, 0, 90, 30, 80, 30], [0.00, 9.71, 0.00, 0.03, 0.10, 10.66, 0.00, 2.03, 0.50, 0.00]),
               "three": ([20, 40, 0, 0, 0, 0, 40, 0, 30, 0], [4.62, 23.56, 15.45, 2.76, 6.86, 24.90, 1.83, 10.90, 12.26, 36.93])},
 }
-PAPER_MEAN = {"unguided": {"one": (30, 13.15), "three": (4, 38.26)}, "omniguide": {"one": (30, 12.52), "three": (7, 33.59)},
-              "rail": {"one": (1, 0.0), "three": (0, 0.0)}, "nudge": {"one": (44, 2.30), "three": (13, 14.01)}}
 PAPER_LATENCY_MS = {"NUDGE ESDF (RTX 4090)": 3.32, "OmniGuide VGGT geometry (RTX 4090)": 907.44}
+
+
+def _paper_mean(method: str, cond: str) -> tuple[int, float] | None:
+    """The paper's "Mean" row: the mean over its ten tasks (SR a whole percent, CR to 0.01)."""
+    if method not in PAPER or cond not in PAPER[method]:
+        return None
+    sr, cr = PAPER[method][cond]
+    return int(round(float(np.mean(sr)))), round(float(np.mean(cr)), 2)
+
+
 _LABEL = {"unguided": "Unguided", "omniguide": "OmniGuide-style", "rail": "RAIL-style", "nudge": "NUDGE"}
 
 
@@ -61,35 +71,27 @@ def _paper_table(summary: dict, cond: str) -> str:
     cells = []
     for k in keys:
         r = _cell(summary, k, cond)
-        sr, cr = PAPER_MEAN[k][cond]
+        sr, cr = _paper_mean(k, cond)
         cells += [f"**{r['success']:.1f}** ({sr})", f"**{r['coll_rate']:.2f}** ({cr:.2f})"]
     lines.append("| Mean | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def _filter_table(summary: dict) -> str:
-    rows = [r for r in summary["overall"] if r["method_key"] in ("rail", "nudge-verifier", "nudge-verifier-esdf")]
-    if not rows:
-        return ""
-    lines = ["| Method | Condition | Episodes | Fallback steps % | Ended: success / time limit / frozen |", "|---|---|---|---|---|"]
-    for r in rows:
-        e = r["ends"]
-        lines.append(f"| {r['method']} | {r['condition']} | {r['episodes']} | {r['fallback_pct']:.1f} | "
-                     f"{e.get('success', 0)} / {e.get('time limit', 0)} / {e.get('frozen', 0)} |")
-    return "\n".join(lines)
+    rows = [{**r, "ended": " / ".join(str(r["ends"].get(k, 0)) for k in ("success", "time limit", "frozen"))}
+            for r in summary["overall"] if r["method_key"] in ("rail", "nudge-verifier", "nudge-verifier-esdf")]
+    cols = [("Method", "method"), ("Condition", "condition"), ("Episodes", "episodes"),
+            ("Fallback steps %", "fallback_pct"), ("Ended: success / time limit / frozen", "ended")]
+    return markdown_table(rows, cols, floats="{:.1f}") if rows else ""
 
 
 def _latency_table(summary: dict) -> str:
-    rows = [r for r in summary["overall"] if r.get("timing_ms")]
-    if not rows:
-        return ""
-    lines = ["| Method | Condition | depth view ms | ESDF ms | sampling ms (10 denoising steps, guide calls) | check ms | "
-             "planning ms per replan | simulator step ms |", "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        t = r["timing_ms"]
-        lines.append(f"| {r['method']} | {r['condition']} | {t.get('view', 0):.1f} | {t.get('esdf', 0):.1f} | "
-                     f"{t.get('sample', 0):.1f} | {t.get('check', 0):.1f} | {r['plan_ms']:.1f} | {t.get('step', 0):.1f} |")
-    return "\n".join(lines)
+    cols = [("Method", "method"), ("Condition", "condition"), ("depth view ms", "t_view"), ("ESDF ms", "t_esdf"),
+            ("sampling ms (10 denoising steps, guide calls)", "t_sample"), ("check ms", "t_check"),
+            ("planning ms per replan", "plan_ms"), ("simulator step ms", "t_step")]
+    rows = [{**r, **{k: float(r["timing_ms"].get(k[2:], 0.0)) for _, k in cols if k.startswith("t_")}}
+            for r in summary["overall"] if r.get("timing_ms")]
+    return markdown_table(rows, cols, floats="{:.1f}") if rows else ""
 
 
 def _held_table(summary: dict) -> str:
@@ -187,8 +189,7 @@ def headline(record: dict) -> str:
              "| Method | Condition | Episodes | SR % | CR % | Fallback steps % | paper SR % | paper CR % |",
              "|---|---|---|---|---|---|---|---|"]
     for r in record["summary"]["overall"]:
-        pk = "nudge" if r["method_key"] == "nudge" else r["method_key"]
-        paper = PAPER_MEAN.get(pk, {}).get(r["condition"])
+        paper = _paper_mean(r["method_key"], r["condition"])
         lines.append(f"| {r['method']} | {r['condition']} | {r['episodes']} | {r['success']:.1f} ± {r['success_se']:.1f} | "
                      f"{r['coll_rate']:.2f} ± {r['coll_rate_se']:.2f} | {r['fallback_pct']:.1f} | "
                      f"{paper[0] if paper else '-'} | {paper[1] if paper else '-'} |")

@@ -163,17 +163,18 @@ class Nudge(PlannerBase):
         self.timing["esdf_s"] += time.perf_counter() - t1
         return esdf
 
-    def make_guide(self, esdf) -> nudge.Guide:
-        """The guide on ``esdf`` for the current robot geometry."""
-        cost = nudge.CollisionCost(self.current_robot, esdf, d_safe=self.d_safe)
+    def make_guide(self, esdf, robot) -> nudge.Guide:
+        """The guide on ``esdf`` for ``robot`` (this replan's geometry: the payload sphere,
+        or the held object's spheres)."""
+        cost = nudge.CollisionCost(robot, esdf, d_safe=self.d_safe)
         if self.rho is not None:
             return nudge.Guide(cost, self.decoder, rho=self.rho, kappa=self.kappa, schedule=self.schedule)
         return nudge.Guide(cost, self.decoder, w=self.w, schedule=self.schedule)
 
     def guide(self, task) -> nudge.Guide:
         """The guide of the current scene: one view, its ESDF, the cost."""
-        self.current_robot = self.robot if self.held is None else self.held.robot(task, self.robot)
-        return self.make_guide(self.sense(task))
+        robot = self.robot if self.held is None else self.held.robot(task, self.robot)
+        return self.make_guide(self.sense(task), robot)
 
     def guided(self, task, state, noise) -> tuple[torch.Tensor, object]:
         """The guided chunk ``[1, H, 7]`` (normalized) and the ESDF it was guided on."""

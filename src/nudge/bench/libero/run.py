@@ -467,6 +467,18 @@ def write(out: Path, record: dict, figures: bool = True) -> None:
         report.figures(record, out)
 
 
+def _calibration_records(folder: Path, cfg: dict) -> list[dict]:
+    """The rho-calibration records in ``folder`` (``task<k>_rho<r>.jsonl``) run with the
+    current settings, each with its ``rho``."""
+    recs = []
+    for f in sorted(folder.glob("task*_rho*.jsonl")) if folder.exists() else ():
+        rho = float(f.stem.split("_rho")[1])
+        want = settings("nudge", {**cfg, "rho": rho, "episode_seed": cfg["seed"] + 1})
+        recs.extend({**r, "rho": rho} for r in map(json.loads, f.read_text().splitlines())
+                    if r.get("settings") == want)
+    return recs
+
+
 def _calibrate_rho(pool, cfg: dict, tasks: list[int], rhos: list[float], out: Path) -> tuple[float, str, list]:
     """NUDGE at each rho on the calibration episodes (module doc); cached in ``<out>/rho.json``."""
     rpath = out / "rho.json"
@@ -477,12 +489,7 @@ def _calibrate_rho(pool, cfg: dict, tasks: list[int], rhos: list[float], out: Pa
             return saved["rho"], f"{rpath.name}, from an earlier run of this folder", saved.get("table", [])
     folder = out / "calibration"
     jobs, total = [], 0
-    done = set()
-    for f in folder.glob("task*_rho*.jsonl") if folder.exists() else ():
-        rho = float(f.stem.split("_rho")[1])
-        c = {**cfg, "rho": rho, "episode_seed": cfg["seed"] + 1}
-        done |= {(r["task"], r["init"], rho) for r in map(json.loads, f.read_text().splitlines())
-                 if r.get("settings") == settings("nudge", c)}
+    done = {(r["task"], r["init"], r["rho"]) for r in _calibration_records(folder, cfg)}
     for rho in rhos:
         c = {**cfg, "rho": rho, "episode_seed": cfg["seed"] + 1}
         for t in tasks:
@@ -491,12 +498,7 @@ def _calibrate_rho(pool, cfg: dict, tasks: list[int], rhos: list[float], out: Pa
                 jobs.append((c, t, todo, str(folder / f"task{t}_rho{rho:g}.jsonl")))
                 total += len(todo)
     _map(pool, episodes_job, jobs, ("calibrating rho", total, folder))
-    recs = []
-    for f in sorted(folder.glob("task*_rho*.jsonl")):
-        rho = float(f.stem.split("_rho")[1])
-        c = {**cfg, "rho": rho, "episode_seed": cfg["seed"] + 1}
-        recs.extend({**r, "rho": rho} for r in map(json.loads, f.read_text().splitlines())
-                    if r.get("settings") == settings("nudge", c))
+    recs = _calibration_records(folder, cfg)
     table = []
     for rho in rhos:
         rs = [r for r in recs if r["rho"] == rho and r["task"] in tasks]
