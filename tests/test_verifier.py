@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import nudge
-from nudge.baselines import SafetyFilter
+from nudge.safety import SafetyFilter
 from nudge.decoders import JointDelta
 from nudge.samplers import flow_sample
 from nudge.world import Box, Union
@@ -49,7 +49,7 @@ def test_guided_chunks_pass_and_only_failures_fall_back(robot):
     assert not bool(verdict_b.safe.any()) and torch.equal(out_b, Q0.expand(2, H, 7))
     out_g, verdict_g = nv(guided, q_t)
     assert bool(verdict_g.safe.all()) and not bool(verdict_g.fallback.any())
-    assert torch.equal(out_g, dec(guided, q_t)[0]) and torch.equal(verdict_g.guided, out_g)
+    assert torch.equal(out_g, dec(guided, q_t)[0]) and torch.equal(verdict_g.path, out_g)
     # mixed rows: the fallback only where the guided chunk fails
     mixed = torch.stack([guided[0], bare[1]])
     out, verdict = nv(mixed, q_t)
@@ -85,7 +85,7 @@ def test_world_agnostic_with_a_ground_truth_checker_and_velocity_limit(robot):
     nv = nudge.NudgeVerifier(guide, SafetyFilter(robot, checker=ground_truth, max_step=0.05))
     out, verdict = nv(_sweep_target(1), Q0[None])
     assert not bool(verdict.safe.any()) and torch.equal(out[0], Q0.expand(H, 7))
-    assert float(verdict.guided.diff(dim=1).abs().max()) <= 0.05 + 1e-12  # what was checked is the executed path
+    assert float(verdict.path.diff(dim=1).abs().max()) <= 0.05 + 1e-12  # what was checked is the executed path
 
 
 def test_bad_pieces_are_named(robot):

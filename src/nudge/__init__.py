@@ -10,13 +10,14 @@ Quick start::
     value, grad_q = cost(torch.zeros(16, 7))     # q_traj [H, n_q] -> [], [H, n_q]
 """
 
-from nudge import decoders, ik, rotations, samplers, world
+from nudge import decoders, ik, rotations, safety, samplers, world
 from nudge.cost import CollisionCost, CostDiagnostics
 from nudge.gauss_newton import GaussNewtonStep
 from nudge.guidance import Guide, GuideInfo, KappaCalibration, calibrate_kappa, rho_to_w, w_to_rho
 from nudge.robot.model import Robot, builtin_robots, load_robot
 from nudge.robot.spheres import Payload, CollisionSphere
-from nudge.verifier import NudgeVerifier, Verdict
+from nudge.safety import SafetyFilter, Verdict
+from nudge.verifier import NudgeVerifier
 
 __version__ = "0.1.0"
 
@@ -26,10 +27,12 @@ __all__ = [
     "samplers",
     "ik",
     "rotations",
+    "safety",
     "Guide",
     "GuideInfo",
     "GaussNewtonStep",
     "NudgeVerifier",
+    "SafetyFilter",
     "Verdict",
     "KappaCalibration",
     "calibrate_kappa",

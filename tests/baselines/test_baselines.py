@@ -5,7 +5,8 @@ import pytest
 import torch
 
 import nudge
-from nudge.baselines import PostProjection, ProbeGuide, SafetyFilter, omniguide_style, probe_robot
+from nudge.baselines import PostProjection, ProbeGuide, omniguide_style, probe_robot
+from nudge.safety import SafetyFilter
 from nudge.decoders import JointDelta, Normalizer
 
 Q0 = torch.tensor([-0.6, 0.2, 0.0, -2.0, 0.0, 2.2, 0.78], dtype=torch.float64)
@@ -161,7 +162,7 @@ def test_safety_filter_verifies_the_clipped_chunk(robot):
 
 # ---- the execution model, per-step checks, the prefix fallback, the relative margin, checkers
 def test_execute_deltas_clips_each_step_and_then_the_limits(robot):
-    from nudge.baselines import execute_deltas
+    from nudge.safety import execute_deltas
 
     lo, hi = robot.lower_limits, robot.upper_limits
     d = torch.zeros(1, 4, 7, dtype=torch.float64)

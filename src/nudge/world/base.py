@@ -25,6 +25,11 @@ class SDF(Protocol):
     short-circuit to the identity. The returned tensors may be non-contiguous views
     (the voxel ESDF computes component-major and returns ``grad`` as a transposed
     view): use ``reshape``, not ``view``, on them.
+
+    Optional: ``map_status() -> str``, for a world that can be without a map (the live
+    service's ``LiveWorld``, an ``EmptyWorld`` with a reason): '' when its map may be
+    used, else why not. A safety check refuses every chunk while it is non-empty; any SDF
+    without it always has its map.
     """
 
     @property
@@ -54,6 +59,11 @@ class EmptyWorld:
     @property
     def is_empty(self) -> bool:
         return True
+
+    def map_status(self) -> str:
+        """'' for a world that is simply empty; else why there is no map (``reason``): a
+        safety check refuses every chunk on it (:func:`nudge.safety.map_status`)."""
+        return self.reason
 
     def distance(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         dist = torch.full(points.shape[:-1], float("inf"), dtype=points.dtype, device=points.device)

@@ -13,7 +13,8 @@ from __future__ import annotations
 import torch
 
 import nudge
-from nudge.baselines import PostProjection, SafetyFilter, omniguide_style
+from nudge.baselines import PostProjection, omniguide_style
+from nudge.safety import SafetyFilter
 from .box_per_row import BoxPerRow
 from .policy import SpherePolicy
 from .task import Episodes
@@ -96,7 +97,7 @@ class NudgeVerified(Nudge):
     inside the 1 cm sphere margin without touching the box, and the absolute check would
     freeze them); a chunk that fails gets the fallback (``"backup"``: the verified tail of
     the last safe plan, then a hold; or ``"prefix"``). Arguments as :class:`Nudge`, plus
-    ``margin``, ``fallback`` and ``relative`` (:class:`nudge.baselines.SafetyFilter`).
+    ``margin``, ``fallback`` and ``relative`` (:class:`nudge.safety.SafetyFilter`).
     """
 
     def __init__(self, policy: SpherePolicy, rho: float, kappa: float, d_safe: float = 0.02, margin: float = 0.01,

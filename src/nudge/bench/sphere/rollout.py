@@ -5,7 +5,7 @@ is asked for a chunk of ``H = 16`` joint deltas for every episode at once, and t
 8 are executed for ``max_steps = 72`` steps: ``q_{t+1} = clip(q_t + clip(delta_q, -m, m),
 limits)`` with ``m`` the joint-velocity limit times the control period
 (:meth:`~nudge.bench.sphere.task.SphereTask.max_joint_step`;
-:func:`nudge.baselines.execute_deltas`, the execution model the safety filter verifies).
+:func:`nudge.safety.execute_deltas`, the execution model the safety filter verifies).
 The initial noise of each replan comes from one generator seeded per run, drawn in the
 same order for every method, so all methods see identical starts, goals, boxes and noise.
 
@@ -30,7 +30,7 @@ from typing import Protocol
 import torch
 from tqdm import tqdm
 
-from nudge.baselines import execute_deltas
+from nudge.safety import execute_deltas
 
 from .task import Episodes, SphereTask
 
