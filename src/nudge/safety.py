@@ -42,7 +42,7 @@ Shapes: plans ``[B, H, d]`` (``d = n_q`` for joint plans), paths ``[B, H, n_q]``
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Protocol, Sequence, runtime_checkable
+from typing import Callable, ClassVar, Protocol, Sequence, runtime_checkable
 
 import torch
 
@@ -242,20 +242,18 @@ class Hold(Protocol):
     def after(self, step: torch.Tensor) -> torch.Tensor: ...
 
 
+@dataclass(frozen=True)
 class JointHold:
     """Holding a joint-position plan: stay where the robot is (``now`` is ``q_t``; after a
     step, that step again)."""
 
-    joints = True
+    joints: ClassVar[bool] = True
 
     def now(self, q_t: torch.Tensor, last: torch.Tensor | None) -> torch.Tensor:
         return q_t
 
     def after(self, step: torch.Tensor) -> torch.Tensor:
         return step
-
-    def __repr__(self) -> str:
-        return "JointHold()"
 
 
 class ActionHold:
