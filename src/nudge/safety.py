@@ -94,6 +94,11 @@ def map_status(world) -> str:
     return str(status()) if callable(status) else ""
 
 
+def _check_executed(executed) -> None:
+    if isinstance(executed, bool) or not isinstance(executed, int) or executed < 0:
+        raise ValueError(f"executed must be an int >= 0 (steps run since the last call), got {executed!r}")
+
+
 def _rows(mask: torch.Tensor) -> list[int]:
     return torch.nonzero(mask).flatten().tolist()
 
@@ -357,8 +362,7 @@ class Fallback:
 
     def __call__(self, plan: torch.Tensor, step_ok: torch.Tensor, q_t: torch.Tensor, executed: int = 0,
                  backup: Backup | None = None) -> tuple[torch.Tensor, torch.Tensor, Backup]:
-        if isinstance(executed, bool) or not isinstance(executed, int) or executed < 0:
-            raise ValueError(f"executed must be an int >= 0 (steps run since the last call), got {executed!r}")
+        _check_executed(executed)
         B, H, d = plan.shape
         if step_ok.shape != (B, H) or step_ok.dtype != torch.bool:
             raise ValueError(f"step_ok must be a bool tensor of shape {(B, H)}, got {step_ok.dtype} {tuple(step_ok.shape)}")
@@ -488,8 +492,7 @@ class SafetyFilter:
         Returns ``out [B, H, d]`` (joint plans: the executed path where safe; the fallback
         elsewhere) and the :class:`Verdict`.
         """
-        if isinstance(executed, bool) or not isinstance(executed, int) or executed < 0:
-            raise ValueError(f"executed must be an int >= 0 (steps run since the last call), got {executed!r}")
+        _check_executed(executed)
         if not bool(torch.isfinite(q_t).all()):
             raise ValueError(f"q_t has non-finite values {q_t.tolist()}: where the robot stands is unknown, nothing "
                              f"can be verified from there")
