@@ -17,8 +17,8 @@ from __future__ import annotations
 import torch
 
 import nudge
-from nudge.bench.scenes import (PkBaseline, bench_args, machine_info, markdown_table, one_box, table_top,
-                                time_call, write_results)
+from nudge.bench.kit.report import machine_info, markdown_table
+from nudge.bench.kit.speed import PkBaseline, bench_args, one_box, table_top, time_call, write_results
 
 
 def scenes() -> dict:

@@ -45,8 +45,9 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 import nudge
-from nudge.bench.scenes import (BOXES, CAMERA_EYE, CAMERA_TARGET, GRIDS, K, SPHERES, bench_args, camera_frame,
-                                camera_scene, machine_info, markdown_table, ray_hit, time_call, write_results)
+from nudge.bench.kit.report import machine_info, markdown_table
+from nudge.bench.kit.speed import (BOXES, CAMERA_EYE, CAMERA_TARGET, GRIDS, K, SPHERES, bench_args, camera_frame,
+                                   camera_scene, ray_hit, time_call, write_results)
 from nudge.world import DepthFrame, IncrementalESDF, VoxelESDF, depth_to_points, look_at
 from nudge.world.distance_transform import voxelize
 from nudge.world.perception import DepthFilter, frames_to_points

@@ -22,7 +22,8 @@ from __future__ import annotations
 import torch
 
 import nudge
-from nudge.bench.scenes import PkBaseline, bench_args, machine_info, markdown_table, one_box, time_call, write_results
+from nudge.bench.kit.report import machine_info, markdown_table
+from nudge.bench.kit.speed import PkBaseline, bench_args, one_box, time_call, write_results
 from nudge.decoders import JointDelta
 
 READY = torch.tensor([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78])

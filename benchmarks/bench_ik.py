@@ -28,7 +28,8 @@ from pathlib import Path
 import torch
 
 import nudge
-from nudge.bench.scenes import machine_info, markdown_table, time_call, write_results
+from nudge.bench.kit.report import machine_info, markdown_table
+from nudge.bench.kit.speed import time_call, write_results
 from nudge.ik import IKConfig, ik_pullback, solve_ik, solve_ik_sequence
 
 

@@ -24,8 +24,9 @@ import time
 import torch
 
 import nudge
-from nudge.bench.scenes import GRIDS, bench_args, camera_frame, machine_info, markdown_table, write_results
-from nudge.bench.sphere.policy import ChunkDenoiser
+from nudge.bench.kit.report import machine_info, markdown_table
+from nudge.bench.kit.speed import GRIDS, bench_args, camera_frame, write_results
+from nudge.bench.kit.denoiser import ChunkDenoiser
 from nudge.decoders import JointDelta
 from nudge.samplers import flow_sample
 from nudge.world import VoxelESDF

@@ -36,7 +36,8 @@ import time
 
 import torch
 
-from nudge.bench.scenes import GRIDS, bench_args, camera_frame, machine_info, markdown_table, time_call, write_results
+from nudge.bench.kit.report import machine_info, markdown_table
+from nudge.bench.kit.speed import GRIDS, bench_args, camera_frame, time_call, write_results
 from nudge.world import DepthFrame, DepthSender, EsdfClient, LiveWorld, PinholeIntrinsics, VoxelESDF
 
 GRID = "1.6 x 1.6 x 1.2 m"

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import nudge
-from nudge.bench.contact import BoxContactChecker
+from nudge.bench.sphere.contact import BoxContactChecker
 from tests.conftest import random_q
 
 pytest.importorskip("pybullet")

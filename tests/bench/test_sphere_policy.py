@@ -9,8 +9,8 @@ import pytest
 import torch
 
 import nudge
-from nudge.bench.contact import BoxContactChecker
 from nudge.bench.sphere.box_per_row import BoxPerRow
+from nudge.bench.sphere.contact import BoxContactChecker
 from nudge.bench.sphere.demos import generate_demos
 from nudge.bench.sphere.methods import Nudge, Vanilla
 from nudge.bench.sphere.policy import SpherePolicy, load_pretrained, pretrained_path

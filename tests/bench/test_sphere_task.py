@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import nudge
-from nudge.bench.contact import BoxContactChecker
+from nudge.bench.sphere.contact import BoxContactChecker
 from nudge.bench.sphere.demos import Demos, generate_demos
 from nudge.bench.sphere.task import SphereTask, geodesic, make_episodes, sample_directions, solve_paths, tcp_poses
 

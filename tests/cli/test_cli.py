@@ -70,7 +70,7 @@ def test_module_entry_point_and_no_import_cycle():
     out = subprocess.run([sys.executable, "-m", "nudge.cli", "demo", "--help"], capture_output=True, text=True,
                          check=True).stdout
     assert out.startswith("usage: nudge demo")
-    check = ("import sys, nudge.bench.sphere.run, nudge.bench.sphere.demo, nudge.bench.scenes; "
+    check = ("import sys, nudge.bench.sphere.run, nudge.bench.sphere.demo, nudge.bench.kit.speed; "
              "assert not [m for m in sys.modules if m.startswith('nudge.cli')], 'the benchmarks import the CLI'")
     subprocess.run([sys.executable, "-c", check], check=True)
 

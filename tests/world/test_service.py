@@ -775,7 +775,7 @@ def test_burst_of_frames_keeps_server_memory_bounded_and_newest_frame_first():
     import subprocess
     import sys
 
-    from nudge.bench.scenes import camera_frame
+    from nudge.bench.kit.speed import camera_frame
 
     frame = camera_frame()  # 640x480
     ports = [free_port(), free_port()]

@@ -16,7 +16,7 @@ import nudge
 from nudge.bench.libero.policy import (ACTION_DIM, HORIZON, STATE_DIM, LiberoPolicy, action_stats, state_stats,
                                        state_vector)
 from nudge.bench.libero.train import DemoEpisode, TrainConfig, build_dataset, train
-from nudge.bench.sphere.policy import ChunkDenoiser
+from nudge.bench.kit.denoiser import ChunkDenoiser
 from nudge.world import Sphere
 
 TINY = dict(steps=150, batch=64, hidden=64, depth=2, emb=32, warmup=10, save_every=75, threads=1)

@@ -18,8 +18,9 @@ sees only the clean chunk estimate, the decoder and the ESDF), so the obstacle a
 measured with it is what a camera policy would get from the same guide. The policy
 itself never sees an obstacle: it was trained on obstacle-free demonstrations.
 
-**Denoiser**: the residual FiLM MLP over the flattened chunk of the sphere benchmark
-(:class:`nudge.bench.sphere.policy.ChunkDenoiser`), fed the flow time as ``1000 t``.
+**Denoiser**: the kit's residual FiLM MLP over the flattened chunk
+(:class:`nudge.bench.kit.denoiser.ChunkDenoiser`), fed the flow time as ``1000 t``; the
+checkpoint is the kit's layout (:mod:`nudge.bench.kit.checkpoint`).
 
 **The guide's decoder** (:meth:`LiberoPolicy.decoder`): :class:`nudge.decoders.EEFDelta`
 on :func:`~nudge.bench.libero.robot.libero_robot` (end effector = robosuite's grip site),
@@ -33,7 +34,6 @@ step; the closed-loop benchmark uses the fit).
 
 from __future__ import annotations
 
-import json
 from importlib import resources
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -45,8 +45,8 @@ from torch import nn
 from nudge.decoders import EEFDelta, Normalizer
 from nudge.samplers import flow_sample
 
-from ..report import require_safetensors
-from ..sphere.policy import ChunkDenoiser
+from ..kit.checkpoint import load_checkpoint, save_checkpoint
+from ..kit.denoiser import ChunkDenoiser
 
 __all__ = ["LiberoPolicy", "state_vector", "STATE_DIM", "HORIZON", "ACTION_DIM", "NUM_STEPS", "NOMINAL_SCALE", "FITTED_SCALE",
            "PRETRAINED", "pretrained_path", "load_pretrained"]
@@ -64,6 +64,8 @@ FITTED_SCALE = (0.00978, 0.01196, 0.01138, 0.1062, 0.0806, 0.0971)
 PRETRAINED = "libero_policy.safetensors"
 MIN_ACTION_RANGE = 0.05  # a min-max range below this (a nearly constant dim) is widened to it
 T_EMBED = 1000.0  # flow time t in [0, 1] -> the denoiser's sinusoidal embedding input
+CONVENTION = "flow pi0: x_t = t noise + (1 - t) A0, K = 10"  # stored with the checkpoint
+_STATS = ("action_min", "action_max", "state_mean", "state_std")  # the checkpoint's tensors, the constructor's order
 
 
 def _rot6d_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
@@ -126,7 +128,7 @@ class LiberoPolicy(nn.Module):
     """Denoiser + state and action statistics (module doc).
 
     Args:
-        net: a :class:`~nudge.bench.sphere.policy.ChunkDenoiser` with ``horizon = 10``,
+        net: a :class:`~nudge.bench.kit.denoiser.ChunkDenoiser` with ``horizon = 10``,
             ``action_dim = 7``, ``cond_dim = 27``.
         action_min, action_max: ``[7]`` min-max stats of the actions (LIBERO units).
         state_mean, state_std: ``[27]`` standardization of :func:`state_vector`.
@@ -198,33 +200,15 @@ class LiberoPolicy(nn.Module):
 
     # ------------------------------------------------------------------ checkpoint
     def save(self, path: str | Path, extra: dict | None = None) -> None:
-        """safetensors: the denoiser's weights, the four stats, the config and ``extra`` as metadata."""
-        require_safetensors()
-        from safetensors.torch import save_file
-
-        tensors = {f"net.{k}": v.contiguous() for k, v in self.net.state_dict().items()}
-        for k in ("action_min", "action_max", "state_mean", "state_std"):
-            tensors[k] = getattr(self, k).contiguous()
-        meta = {"net": json.dumps(self.net.config), "convention": "flow pi0: x_t = t noise + (1 - t) A0, K = 10",
-                "extra": json.dumps(extra or {})}
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        save_file(tensors, str(path), metadata=meta)
+        """The checkpoint (:mod:`nudge.bench.kit.checkpoint`): the denoiser's weights, the four stats,
+        the convention, and ``extra`` (the training info)."""
+        save_checkpoint(path, self.net, {k: getattr(self, k) for k in _STATS}, {"convention": CONVENTION}, extra)
 
     @classmethod
     def load(cls, path: str | Path) -> "LiberoPolicy":
-        require_safetensors()
-        from safetensors import safe_open
-
-        path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"no LIBERO policy checkpoint at {path}; train one with `nudge bench libero-train`")
-        with safe_open(str(path), "pt") as f:
-            meta = f.metadata()
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-        net = ChunkDenoiser(**json.loads(meta["net"]))
-        net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
-        pol = cls(net, tensors["action_min"], tensors["action_max"], tensors["state_mean"], tensors["state_std"])
-        pol.info = json.loads(meta.get("extra", "{}"))
+        ck = load_checkpoint(path, "LIBERO-policy", "nudge bench libero-train", _STATS)
+        pol = cls(ck.net, *(ck.tensors[k] for k in _STATS))
+        pol.info = ck.info
         return pol.eval()
 
 

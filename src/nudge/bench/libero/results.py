@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..report import markdown_table
+from ..kit.report import markdown_table
 
 __all__ = ["PAPER", "PAPER_LATENCY_MS", "extra_sections", "acceptance", "headline", "figures"]
 

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..report import machine_info, markdown_table
+from ..kit.report import machine_info, markdown_table
 from .policy import FITTED_SCALE, NOMINAL_SCALE
 
 __all__ = ["add_arguments", "check_arguments", "run", "summarize", "QUICK_NOTE"]

@@ -5,8 +5,10 @@ Each training sample is one step ``t`` of one demonstration: the state
 ``H = 10`` actions ``a_t .. a_{t+9}`` (past the demonstration's end the last action is
 repeated, so the policy learns to hold what it did last). Loss, in the pi0 convention:
 ``t ~ U(0, 1)``, ``x_t = t * noise + (1 - t) * A0`` with ``A0`` the normalized chunk,
-``|| v_theta(x_t, t, s) - (noise - A0) ||^2``. AdamW with linear warm-up and cosine
-decay, an EMA of the weights (what is saved), a fixed seed, ``threads`` CPU threads.
+``|| v_theta(x_t, t, s) - (noise - A0) ||^2``. The loop is the kit's
+(:func:`nudge.bench.kit.training.fit`: AdamW with linear warm-up and cosine decay, an EMA
+of the weights (what is saved), the smoothed loss log, snapshots), with a fixed seed and
+``threads`` CPU threads.
 
     nudge bench libero-train --demos data/libero_demos --out data/libero_policy.safetensors
 
@@ -18,21 +20,18 @@ time, loss).
 
 from __future__ import annotations
 
-import copy
 import hashlib
-import json
-import math
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
-from ..report import machine_info, plot_loss
-from ..sphere.policy import ChunkDenoiser
+from ..kit.denoiser import ChunkDenoiser
+from ..kit.ranges import format_ints
+from ..kit.report import machine_info
+from ..kit.training import Schedule, fit, prepare
 from .policy import ACTION_DIM, HORIZON, STATE_DIM, LiberoPolicy, action_stats, state_stats, state_vector
 
 __all__ = ["TrainConfig", "DemoEpisode", "build_dataset", "load_demos", "episode_from_demo", "train", "write_readme"]
@@ -80,13 +79,6 @@ def build_dataset(episodes: Sequence[DemoEpisode], horizon: int = HORIZON) -> tu
     return torch.from_numpy(np.concatenate(S)), torch.from_numpy(np.concatenate(A))
 
 
-def _lr(step: int, cfg: TrainConfig) -> float:
-    if step < cfg.warmup:
-        return cfg.lr * (step + 1) / cfg.warmup
-    p = (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup)
-    return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, p)))
-
-
 def flow_loss(net_fn, x0: torch.Tensor, cond: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
     """The pi0 flow-matching loss of one batch (module doc); ``net_fn(x, t, cond) -> v``."""
     B = x0.shape[0]
@@ -99,10 +91,7 @@ def flow_loss(net_fn, x0: torch.Tensor, cond: torch.Tensor, gen: torch.Generator
 def train(episodes: Sequence[DemoEpisode], out: str | Path, cfg: TrainConfig = TrainConfig(), progress: bool = True,
           provenance: dict | None = None) -> LiberoPolicy:
     """Train on ``episodes``, saving the EMA policy to ``out`` every ``save_every`` steps and at the end."""
-    torch.manual_seed(cfg.seed)
-    torch.set_num_threads(cfg.threads)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out, gen = prepare(out, cfg.seed, cfg.threads)
     states, chunks = build_dataset(episodes)
     a_min, a_max = action_stats(chunks[:, 0])
     s_mean, s_std = state_stats(states)
@@ -112,55 +101,24 @@ def train(episodes: Sequence[DemoEpisode], out: str | Path, cfg: TrainConfig = T
     with torch.no_grad():
         x0_all = policy.normalizer.normalize(chunks).clamp(-1, 1).float()
         cond_all = policy.features(states)
-    ema = copy.deepcopy(net).requires_grad_(False)
-    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    gen = torch.Generator().manual_seed(cfg.seed)
     tasks = sorted({int(e.task) for e in episodes})
-    per_task = {str(t): _ranges(e.init for e in episodes if e.task == t) for t in tasks}
+    per_task = {str(t): format_ints((e.init for e in episodes if e.task == t), sep=", ") for t in tasks}
     info = {"config": asdict(cfg), "num_demos": len(episodes), "num_states": int(len(states)), "tasks": tasks,
             "inits": sorted({int(e.init) for e in episodes}), "inits_per_task": per_task, **(provenance or {})}
-    log_path = out.with_suffix(".log.jsonl")
-    log = open(log_path, "w")
-    log.write(json.dumps({"info": info}) + "\n")
-    t0, run = time.time(), 0.0
-    log_every = max(1, min(100, cfg.steps // 20))
 
-    def net_fn(x, t, c):
-        return policy.denoiser(x, t, c)
-
-    bar = tqdm(range(cfg.steps), desc="libero-train", disable=not progress, mininterval=5)
-    for step in bar:
+    def loss_fn() -> torch.Tensor:
         i = torch.randint(0, len(states), (cfg.batch,), generator=gen)
-        loss = flow_loss(net_fn, x0_all[i], cond_all[i], gen)
-        for g in opt.param_groups:
-            g["lr"] = _lr(step, cfg)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
-        with torch.no_grad():
-            d = min(cfg.ema, (1 + step) / (10 + step))
-            for pe, pn in zip(ema.parameters(), net.parameters()):
-                pe.mul_(d).add_(pn.detach(), alpha=1 - d)
-        lv = float(loss.detach())
-        run = 0.98 * run + 0.02 * lv if step else lv
-        if (step + 1) % log_every == 0:
-            log.write(json.dumps({"step": step + 1, "loss": run, "lr": _lr(step, cfg), "time_s": time.time() - t0}) + "\n")
-            log.flush()
-            bar.set_postfix(loss=f"{run:.4f}")
-        if (step + 1) % cfg.save_every == 0 or step + 1 == cfg.steps:
-            info.update(steps_done=step + 1, train_time_s=round(time.time() - t0, 1), final_loss=run)
-            _snapshot(policy, ema).save(out, extra=info)
-    log.close()
-    plot_loss(log_path, out.with_suffix(".loss.png"), "flow-matching MSE (smoothed)",
-              "LIBERO-Object policy: flow-matching training loss")
+        return flow_loss(policy.denoiser, x0_all[i], cond_all[i], gen)
+
+    def save(weights: ChunkDenoiser, info: dict) -> None:
+        LiberoPolicy(weights, policy.action_min, policy.action_max, policy.state_mean, policy.state_std).save(
+            out, extra=info)
+
+    ema = fit(net, loss_fn, Schedule.of(cfg), out, info, save, desc="libero-train", progress=progress,
+              plot=("flow-matching MSE (smoothed)", "LIBERO-Object policy: flow-matching training loss"))
     policy.net.load_state_dict(ema.state_dict())
     policy.info = info
     return policy.eval()
-
-
-def _snapshot(policy: LiberoPolicy, ema: ChunkDenoiser) -> LiberoPolicy:
-    return LiberoPolicy(ema, policy.action_min, policy.action_max, policy.state_mean, policy.state_std)
 
 
 def write_readme(out: str | Path, info: dict, command: str) -> Path:
@@ -176,7 +134,8 @@ def write_readme(out: str | Path, info: dict, command: str) -> Path:
         "obstacle-free demonstrations (`nudge.bench.libero.policy`, `nudge.bench.libero.train`).", "",
         f"- Command: `{command}`",
         f"- Data: {data.get('files', '?')} ({info.get('num_demos')} demonstrations, {info.get('num_states')} states; "
-        f"tasks {info.get('tasks')}, init states {_ranges(info.get('inits', []))}; sha256 {data.get('sha256', '?')}, "
+        f"tasks {info.get('tasks')}, init states {format_ints(info.get('inits', []), sep=', ')}; "
+        f"sha256 {data.get('sha256', '?')}, "
         f"of the demonstrations used)",
         f"- Steps: {info.get('steps_done')} (batch {cfg.get('batch')}, lr {cfg.get('lr')}, hidden {cfg.get('hidden')}, "
         f"depth {cfg.get('depth')}, EMA {cfg.get('ema')}, seed {cfg.get('seed')}, {cfg.get('threads')} threads)",
@@ -190,18 +149,6 @@ def write_readme(out: str | Path, info: dict, command: str) -> Path:
     path = out.with_name(out.stem + ".README.md")
     path.write_text("\n".join(lines))
     return path
-
-
-def _ranges(xs) -> str:
-    xs = sorted(set(int(x) for x in xs))
-    if not xs:
-        return "-"
-    parts, a = [], xs[0]
-    for p, c in zip(xs, xs[1:] + [None]):
-        if c != p + 1:
-            parts.append(f"{a}" if a == p else f"{a}-{p}")
-            a = c
-    return ", ".join(parts)
 
 
 # --------------------------------------------------------------------------- reading demos

@@ -6,9 +6,12 @@ is placed inside the sphere. Modules:
 
 * :mod:`~nudge.bench.sphere.task`: the sphere, the TCP rule, episode sampling, geodesics.
 * :mod:`~nudge.bench.sphere.demos`: the 21,760 demonstrations (``nudge bench sphere-demos``).
-* :mod:`~nudge.bench.sphere.policy`: the denoiser, its checkpoint, guided chunk sampling.
-* :mod:`~nudge.bench.sphere.train`: DDPM training (``nudge bench sphere-train``).
+* :mod:`~nudge.bench.sphere.policy`: the policy (the kit's denoiser), its checkpoint, guided chunk sampling.
+* :mod:`~nudge.bench.sphere.train`: DDPM training on the kit's loop (``nudge bench sphere-train``).
+* :mod:`~nudge.bench.sphere.methods`: every method compared, as a kit planner.
 * :mod:`~nudge.bench.sphere.rollout`: batched closed-loop rollouts and the metrics.
+* :mod:`~nudge.bench.sphere.contact`: the independent Bullet contact checker the metrics
+  judge collisions with (never the guidance spheres).
 """
 
 from .task import SphereTask, Episodes, make_episodes

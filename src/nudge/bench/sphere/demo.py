@@ -17,8 +17,8 @@ from pathlib import Path
 
 import torch
 
-from ..contact import BoxContactChecker
-from ..report import markdown_table
+from ..kit.report import markdown_table
+from .contact import BoxContactChecker
 from .methods import Nudge, Vanilla
 from .policy import load_pretrained
 from .rollout import evaluate, rollout

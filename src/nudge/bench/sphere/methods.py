@@ -1,4 +1,4 @@
-"""The methods the sphere benchmark compares, as :class:`~nudge.bench.sphere.rollout.Planner` s.
+"""The methods the sphere benchmark compares, each a :class:`~nudge.bench.kit.planner.Planner`.
 
 ``Vanilla`` samples the policy unguided; ``Nudge`` samples it with a :class:`nudge.Guide`
 (whole-body spheres, the episode's box, constant ``rho`` on every denoising step; the
@@ -6,6 +6,12 @@ paper's step or a :class:`nudge.GaussNewtonStep`); ``NudgeVerified`` is
 :class:`nudge.NudgeVerifier`: the guided chunk, checked, with the RAIL-style fallback only
 where it fails. The baselines of SPEC section 6 are in :mod:`nudge.baselines` and are
 wrapped here the same way.
+
+Every method is built once per configuration and run on a batch of episodes:
+``begin(episodes)`` builds the episodes' world (and resets per-episode state),
+``plan((q [E, 7], p_goal [E, 3]), noise [E, H, 7]) -> deltas [E, H, 7]`` at every replan
+(the observation is :class:`~nudge.bench.sphere.rollout.Observation`), ``stats()`` the
+counts stored with the records (``rejected_chunks`` of the filters).
 """
 
 from __future__ import annotations
@@ -40,11 +46,15 @@ class Vanilla:
     def __init__(self, policy: SpherePolicy) -> None:
         self.policy = policy
 
-    def reset(self, episodes: Episodes) -> None:
+    def begin(self, episodes: Episodes) -> None:
         pass
 
-    def plan(self, q, p_goal, noise):
+    def plan(self, obs, noise):
+        q, p_goal = obs
         return self.policy.deltas(self.policy.sample(q, p_goal, noise=noise))
+
+    def stats(self) -> dict:
+        return {}
 
 
 def step_name(step: nudge.GaussNewtonStep | None) -> str:
@@ -77,13 +87,17 @@ class Nudge:
         self.name = f"NUDGE{step_name(step)} rho={rho:g}" if isinstance(rho, (int, float)) else f"NUDGE{step_name(step)} rho={list(rho)}"
         self.guide = None
 
-    def reset(self, episodes: Episodes) -> None:
+    def begin(self, episodes: Episodes) -> None:
         cost = nudge.CollisionCost(self.robot, episode_world(episodes), d_safe=self.d_safe)
         self.guide = nudge.Guide(cost, self.policy.decoder(), rho=self.rho, kappa=self.kappa, schedule=self.schedule,
                                  step=self.step)
 
-    def plan(self, q, p_goal, noise):
+    def plan(self, obs, noise):
+        q, p_goal = obs
         return self.policy.deltas(self.policy.sample(q, p_goal, guide=self.guide, noise=noise))
+
+    def stats(self) -> dict:
+        return {}
 
 
 class NudgeVerified(Nudge):
@@ -106,20 +120,24 @@ class NudgeVerified(Nudge):
         self.margin, self.fallback, self.relative = margin, fallback, relative
         self.name = f"NUDGE{step_name(step)} rho={rho:g} + verifier"
 
-    def reset(self, episodes: Episodes) -> None:
-        super().reset(episodes)
+    def begin(self, episodes: Episodes) -> None:
+        super().begin(episodes)
         check = SafetyFilter(self.robot, episode_world(episodes), margin=self.margin,
                              max_step=self.policy.task.max_joint_step(self.robot), fallback=self.fallback,
                              relative=self.relative)
         self.verifier = nudge.NudgeVerifier(self.guide, check)
         self.backup, self.executed, self.rejected = None, 0, 0
 
-    def plan(self, q, p_goal, noise):
+    def plan(self, obs, noise):
+        q, p_goal = obs
         A = self.policy.sample(q, p_goal, guide=self.guide, noise=noise)
         out, verdict = self.verifier(A, q, self.executed, self.backup)
         self.backup, self.executed = verdict.backup, self.policy.task.exec_steps
         self.rejected += int(verdict.fallback.sum())
         return _deltas(q, out)
+
+    def stats(self) -> dict:
+        return {"rejected_chunks": self.rejected}
 
 
 class PostProjected:
@@ -132,14 +150,18 @@ class PostProjected:
         self.policy, self.d_safe, self.steps, self.lr = policy, d_safe, steps, lr
         self.robot = policy.robot.with_spheres(spheres)
 
-    def reset(self, episodes: Episodes) -> None:
+    def begin(self, episodes: Episodes) -> None:
         cost = nudge.CollisionCost(self.robot, episode_world(episodes), d_safe=self.d_safe)
         self.proj = PostProjection(cost, steps=self.steps, lr=self.lr)
 
-    def plan(self, q, p_goal, noise):
+    def plan(self, obs, noise):
+        q, p_goal = obs
         q_traj = self.policy.decoder()(self.policy.sample(q, p_goal, noise=noise), q)[0]
         q_proj = self.proj.project(q_traj)
         return _deltas(q, q_proj)
+
+    def stats(self) -> dict:
+        return {}
 
 
 class OmniGuideStyle:
@@ -150,11 +172,15 @@ class OmniGuideStyle:
     def __init__(self, policy: SpherePolicy, scale: float = 0.4) -> None:
         self.policy, self.scale = policy, scale
 
-    def reset(self, episodes: Episodes) -> None:
+    def begin(self, episodes: Episodes) -> None:
         self.guide = omniguide_style(self.policy.robot, episode_world(episodes), self.policy.decoder(), scale=self.scale)
 
-    def plan(self, q, p_goal, noise):
+    def plan(self, obs, noise):
+        q, p_goal = obs
         return self.policy.deltas(self.policy.sample(q, p_goal, guide=self.guide, noise=noise))
+
+    def stats(self) -> dict:
+        return {}
 
 
 class RailStyle:
@@ -169,15 +195,19 @@ class RailStyle:
         if relative:
             self.name = "RAIL-style, relative margin"
 
-    def reset(self, episodes: Episodes) -> None:
+    def begin(self, episodes: Episodes) -> None:
         self.filter = SafetyFilter(self.robot, episode_world(episodes), margin=self.margin,
                                    max_step=self.policy.task.max_joint_step(self.robot), relative=self.relative)
         self.executed = 0
         self.rejected = 0
 
-    def plan(self, q, p_goal, noise):
+    def plan(self, obs, noise):
+        q, p_goal = obs
         q_traj = self.policy.decoder()(self.policy.sample(q, p_goal, noise=noise), q)[0]
         out, safe = self.filter.filter(q_traj, q, self.executed)
         self.executed = self.policy.task.exec_steps
         self.rejected += int((~safe).sum())
         return _deltas(q, out)
+
+    def stats(self) -> dict:
+        return {"rejected_chunks": self.rejected}

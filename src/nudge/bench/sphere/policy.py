@@ -8,18 +8,18 @@ with DDIM in ``K = 10`` steps through :func:`nudge.samplers.ddim_sample`, so a
 :class:`nudge.Guide` plugs in unchanged; the guide's decoder is :meth:`decoder`, a
 :class:`~nudge.decoders.JointDelta` with the policy's normalizer.
 
-The denoiser is a residual MLP over the flattened chunk with FiLM conditioning on the
-timestep and the observation features (the paper uses Chi et al.'s 1-D conv U-Net; for a
-16 x 7 chunk an MLP of similar size learns the task as well and is faster on a CPU).
+The denoiser is the kit's residual FiLM MLP over the flattened chunk
+(:class:`nudge.bench.kit.denoiser.ChunkDenoiser`), conditioned on the timestep and the
+observation features.
 
-The trained checkpoint ships with the package (``assets/sphere_policy.safetensors``);
+The trained checkpoint ships with the package (``assets/sphere_policy.safetensors``, the
+kit's layout, :mod:`nudge.bench.kit.checkpoint`, with the task as metadata);
 :func:`load_pretrained` loads it.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from importlib import resources
 from pathlib import Path
 
@@ -29,59 +29,14 @@ from torch import nn
 from nudge.decoders import JointDelta, Normalizer
 from nudge.samplers import DiffusionSchedule, ddim_sample
 
-from ..report import require_safetensors
+from ..kit.checkpoint import load_checkpoint, save_checkpoint
+from ..kit.denoiser import ChunkDenoiser
 from .demos import _task_dict, task_from_dict
 from .task import SphereTask
 
-__all__ = ["ChunkDenoiser", "SpherePolicy", "load_pretrained", "PRETRAINED"]
+__all__ = ["SpherePolicy", "load_pretrained", "PRETRAINED"]
 
 PRETRAINED = "sphere_policy.safetensors"
-
-
-def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
-    """Sinusoidal embedding ``[B, dim]`` of integer timesteps ``t [B]``."""
-    half = dim // 2
-    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32, device=t.device) / half)
-    ang = t.float()[:, None] * freqs[None]
-    return torch.cat([ang.sin(), ang.cos()], dim=-1)
-
-
-class _Block(nn.Module):
-    def __init__(self, hidden: int, emb: int) -> None:
-        super().__init__()
-        self.norm = nn.LayerNorm(hidden)
-        self.fc1 = nn.Linear(hidden, hidden)
-        self.fc2 = nn.Linear(hidden, hidden)
-        self.film = nn.Linear(emb, 2 * hidden)
-
-    def forward(self, h: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
-        scale, shift = self.film(e).chunk(2, dim=-1)
-        z = self.fc1(self.norm(h)) * (1 + scale) + shift
-        return h + self.fc2(nn.functional.silu(z))
-
-
-class ChunkDenoiser(nn.Module):
-    """``eps = net(x [B, H, d], t [B], cond [B, c]) -> [B, H, d]`` (a residual FiLM MLP)."""
-
-    def __init__(self, horizon: int = 16, action_dim: int = 7, cond_dim: int = 16, hidden: int = 512,
-                 depth: int = 4, emb: int = 256) -> None:
-        super().__init__()
-        self.config = dict(horizon=horizon, action_dim=action_dim, cond_dim=cond_dim, hidden=hidden, depth=depth, emb=emb)
-        self.emb_dim = emb
-        self.cond_mlp = nn.Sequential(nn.Linear(cond_dim + emb, emb), nn.SiLU(), nn.Linear(emb, emb), nn.SiLU())
-        self.inp = nn.Linear(horizon * action_dim, hidden)
-        self.blocks = nn.ModuleList(_Block(hidden, emb) for _ in range(depth))
-        self.out_norm = nn.LayerNorm(hidden)
-        self.out = nn.Linear(hidden, horizon * action_dim)
-        nn.init.zeros_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
-
-    def forward(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        e = self.cond_mlp(torch.cat([cond, timestep_embedding(t, self.emb_dim)], dim=-1))
-        h = self.inp(x.flatten(1))
-        for blk in self.blocks:
-            h = blk(h, e)
-        return self.out(self.out_norm(h)).view_as(x)
 
 
 class SpherePolicy(nn.Module):
@@ -145,40 +100,19 @@ class SpherePolicy(nn.Module):
 
     # -- checkpoint ----------------------------------------------------------------------
     def save(self, path: str | Path, extra: dict | None = None) -> None:
-        require_safetensors()
-        from safetensors.torch import save_file
-
-        tensors = {f"net.{k}": v.contiguous() for k, v in self.net.state_dict().items()}
-        tensors["action_min"], tensors["action_max"] = self.action_min, self.action_max
-        meta = {"net": json.dumps(self.net.config), "task": json.dumps(_task_dict(self.task)),
-                "extra": json.dumps(extra or {})}
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        save_file(tensors, str(path), metadata=meta)
+        """The checkpoint (:mod:`nudge.bench.kit.checkpoint`): the denoiser, the action stats, the task."""
+        save_checkpoint(path, self.net, {"action_min": self.action_min, "action_max": self.action_max},
+                        {"task": json.dumps(_task_dict(self.task))}, extra)
 
     @classmethod
     def load(cls, path: str | Path, robot=None) -> "SpherePolicy":
-        require_safetensors()
-        from safetensors import safe_open
-
         import nudge
 
-        path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"no policy checkpoint at {path}; train one with `nudge bench sphere-train`")
-        try:
-            with safe_open(str(path), "pt") as f:
-                meta = f.metadata()
-                tensors = {k: f.get_tensor(k) for k in f.keys()}
-            net_cfg, task_cfg = json.loads(meta["net"]), json.loads(meta["task"])
-        except Exception as exc:  # safetensors' own error types, missing metadata, bad JSON
-            raise ValueError(f"{path} is not a sphere-policy checkpoint (a safetensors file written by "
-                             f"`nudge bench sphere-train`): {type(exc).__name__}: {exc}") from exc
-        net = ChunkDenoiser(**net_cfg)
-        net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
-        net.eval()
+        ck = load_checkpoint(path, "sphere-policy", "nudge bench sphere-train", ("action_min", "action_max", "task"))
         robot = robot if robot is not None else nudge.load_robot("panda")
-        pol = cls(robot, net, tensors["action_min"], tensors["action_max"], task_from_dict(task_cfg))
-        pol.info = json.loads(meta.get("extra", "{}"))
+        pol = cls(robot, ck.net, ck.tensors["action_min"], ck.tensors["action_max"],
+                  task_from_dict(json.loads(ck.metadata["task"])))
+        pol.info = ck.info
         return pol.eval()
 
 

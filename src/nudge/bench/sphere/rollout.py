@@ -9,10 +9,17 @@ limits)`` with ``m`` the joint-velocity limit times the control period
 The initial noise of each replan comes from one generator seeded per run, drawn in the
 same order for every method, so all methods see identical starts, goals, boxes and noise.
 
+The planner (a :class:`~nudge.bench.kit.planner.Planner`, :mod:`nudge.bench.sphere.methods`)
+sees the whole batch: ``planner.begin(episodes)`` once with the
+:class:`~nudge.bench.sphere.task.Episodes`, then at every replan
+``planner.plan(Observation(q [E, 7], p_goal [E, 3]), noise [E, H, 7]) -> deltas [E, H, 7]``
+(radians; an :class:`Observation` unpacks as ``q, p_goal = obs``), and
+``planner.stats()`` at the end, kept as :attr:`Rollout.stats`.
+
 Metrics (SPEC section 7), over control steps ``1..T``:
 
 * Reach: final joint distance to the goal ``||q_T - q_goal|| < 0.3`` rad.
-* Coll. Ep.: episodes with contact at any step (:class:`~nudge.bench.contact.BoxContactChecker`,
+* Coll. Ep.: episodes with contact at any step (:class:`~nudge.bench.sphere.contact.BoxContactChecker`,
   Bullet on the collision meshes). A step is in contact when the robot touches the box
   at the step's joints or at the two configurations interpolated on the way to them (so
   a method that jumps through the box between control steps is caught). Coll. Rate:
@@ -24,41 +31,39 @@ Metrics (SPEC section 7), over control steps ``1..T``:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import torch
 from tqdm import tqdm
 
 from nudge.baselines import execute_deltas
 
+from ..kit.planner import Planner
 from .task import Episodes, SphereTask
 
-__all__ = ["Planner", "Rollout", "rollout", "replan_noise", "evaluate", "METRICS"]
+__all__ = ["Observation", "Rollout", "rollout", "replan_noise", "evaluate", "METRICS"]
 
 METRICS = ("success", "reach", "coll_ep", "coll_rate", "on_sphere", "sphere_err_cm")
 
 
-class Planner(Protocol):
-    """A method under test: joint-delta chunks for all episodes at once."""
+class Observation(NamedTuple):
+    """What a planner sees at a replan: the joints ``q [E, 7]`` and the goal TCP positions ``p_goal [E, 3]``."""
 
-    name: str
-
-    def reset(self, episodes: Episodes) -> None: ...
-
-    def plan(self, q: torch.Tensor, p_goal: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        """``q [E, 7]``, ``p_goal [E, 3]``, initial noise ``[E, H, 7]`` -> deltas ``[E, H, 7]`` (radians)."""
-        ...
+    q: torch.Tensor
+    p_goal: torch.Tensor
 
 
 @dataclass
 class Rollout:
-    """Joints ``q [E, T + 1, 7]`` (row 0 the start), every chunk planned ``chunks [R, E, H, 7]``, and
-    ``limited [E, T]`` bool: control steps whose commanded delta exceeded the velocity limit on some joint."""
+    """Joints ``q [E, T + 1, 7]`` (row 0 the start), every chunk planned ``chunks [R, E, H, 7]``,
+    ``limited [E, T]`` bool: control steps whose commanded delta exceeded the velocity limit on some
+    joint, and the planner's ``stats()`` after the run."""
 
     q: torch.Tensor
     chunks: torch.Tensor
     limited: torch.Tensor | None = None
+    stats: dict = field(default_factory=dict)
 
     def limited_pct(self) -> float:
         """Percentage of control steps the velocity limit clipped."""
@@ -82,21 +87,21 @@ def replan_noise(E: int, task: SphereTask, n_q: int, seed: int, r: int) -> torch
 
 def rollout(planner: Planner, episodes: Episodes, task: SphereTask, robot, seed: int = 0,
             progress: bool = True) -> Rollout:
-    """Run ``planner`` on every episode for ``task.max_steps`` control steps."""
+    """Run ``planner`` on every episode for ``task.max_steps`` control steps (module doc)."""
     E = len(episodes)
     lo, hi = robot.lower_limits.float(), robot.upper_limits.float()
     max_step = task.max_joint_step(robot).float()
     draws = _noise_draws(E, task, robot.n_q, seed)
     q = episodes.q_start.float().clone()
     goal = episodes.p_goal.float()
-    planner.reset(episodes)
+    planner.begin(episodes)
     qs, chunks, limited = [q.clone()], [], []
     n_plans = -(-task.max_steps // task.exec_steps)
     bar = tqdm(total=n_plans, desc=getattr(planner, "name", "planner"), unit="plan", disable=None if progress else True, leave=False)  # None: only on a terminal
     for step in range(task.max_steps):
         if step % task.exec_steps == 0:
             noise = next(draws)
-            chunk = planner.plan(q, goal, noise).float()
+            chunk = planner.plan(Observation(q, goal), noise).float()
             chunks.append(chunk)
             bar.update(1)
         i = step % task.exec_steps
@@ -104,7 +109,7 @@ def rollout(planner: Planner, episodes: Episodes, task: SphereTask, robot, seed:
         q = execute_deltas(q, chunk[:, i:i + 1], lo, hi, max_step)[:, 0]
         qs.append(q.clone())
     bar.close()
-    return Rollout(torch.stack(qs, dim=1), torch.stack(chunks), torch.stack(limited, dim=1))
+    return Rollout(torch.stack(qs, dim=1), torch.stack(chunks), torch.stack(limited, dim=1), planner.stats())
 
 
 def evaluate(result: Rollout, episodes: Episodes, task: SphereTask, robot, checker) -> dict:

@@ -39,9 +39,9 @@ import torch
 
 import nudge
 
-from ..contact import BoxContactChecker
-from ..report import machine_info, markdown_table
+from ..kit.report import machine_info, markdown_table
 from .box_per_row import BoxPerRow
+from .contact import BoxContactChecker
 from .methods import Nudge, NudgeVerified, OmniGuideStyle, PostProjected, RailStyle, Vanilla
 from .policy import SpherePolicy, load_pretrained
 from .rollout import METRICS, rollout, evaluate
@@ -171,8 +171,7 @@ def run_benchmark(policy: SpherePolicy, n_episodes: int = 200, n_calib: int = 20
         record["timing_s"][m.name] = round(time.perf_counter() - t0, 2)
         extra = {"w": m.guide.weights} if isinstance(m, Nudge) else {}
         extra["velocity_limited_steps_pct"] = res.limited_pct()
-        if isinstance(m, (RailStyle, NudgeVerified)):
-            extra["rejected_chunks"] = m.rejected
+        extra.update(res.stats)
         record["methods"][m.name] = {"summary": ev["summary"], "per_episode": ev["per_episode"], **extra}
         record["_tcp"][m.name], record["_contact"][m.name], record["_q"][m.name] = ev["tcp"], ev["contact"], res.q
         if progress:

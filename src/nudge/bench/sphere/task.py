@@ -203,7 +203,7 @@ def _sample_boxes(task: SphereTask, n: int, gen: torch.Generator) -> tuple[torch
 def make_episodes(robot, task: SphereTask, n: int, seed: int, checker=None, boxes: bool = True) -> Episodes:
     """``n`` episodes from ``seed``: start/goal pairs whose paths IK solves, and one box each.
 
-    With ``checker`` (a :class:`nudge.bench.contact.BoxContactChecker`), boxes touching the
+    With ``checker`` (a :class:`nudge.bench.sphere.contact.BoxContactChecker`), boxes touching the
     robot at the start or goal configuration are resampled. ``boxes=False`` gives
     obstacle-free episodes (the box is moved far away, 10 m below the base).
     """

@@ -12,8 +12,9 @@ parts over the first ``recover_steps`` deltas, so the chunk rejoins the demonstr
 off its demonstrations and drifts away from the sphere after any disturbance (a nudge,
 a clipped joint); with it, it steers back. The min-max action stats are widened by
 ``3 state_noise / recover_steps`` to cover the corrective deltas. Loss: epsilon MSE under the
-100-step cosine schedule, timesteps uniform. AdamW with linear warm-up and cosine decay,
-an EMA of the weights (what is saved), a fixed seed.
+100-step cosine schedule, timesteps uniform. The loop is the kit's
+(:func:`nudge.bench.kit.training.fit`: AdamW with linear warm-up and cosine decay, an EMA
+of the weights (what is saved), the smoothed loss log, snapshots), with a fixed seed.
 
     nudge bench sphere-train --demos data/sphere_demos.npz --out data/sphere_policy.safetensors
 
@@ -22,19 +23,15 @@ writes the checkpoint, ``<out>.log.jsonl`` (smoothed loss every 100 steps) and `
 
 from __future__ import annotations
 
-import copy
-import json
-import math
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
-from tqdm import tqdm
 
-from ..report import plot_loss
+from ..kit.denoiser import ChunkDenoiser
+from ..kit.training import Schedule, fit, prepare
 from .demos import Demos
-from .policy import ChunkDenoiser, SpherePolicy
+from .policy import SpherePolicy
 
 __all__ = ["TrainConfig", "build_dataset", "recovery_chunk", "train"]
 
@@ -92,19 +89,9 @@ def recovery_chunk(dq: torch.Tensor, offset: torch.Tensor, recover_steps: int) -
     return dq - offset[..., None, :] * ramp[:, None]
 
 
-def _lr(step: int, cfg: TrainConfig) -> float:
-    if step < cfg.warmup:
-        return cfg.lr * (step + 1) / cfg.warmup
-    p = (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup)
-    return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, p)))
-
-
 def train(robot, demos: Demos, out: str | Path, cfg: TrainConfig = TrainConfig(), progress: bool = True) -> SpherePolicy:
     """Train, saving the EMA policy to ``out`` every ``save_every`` steps and at the end."""
-    torch.manual_seed(cfg.seed)
-    torch.set_num_threads(cfg.threads)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out, gen = prepare(out, cfg.seed, cfg.threads)
     H = demos.task.horizon
     q, p_goal, dq = build_dataset(demos, H, cfg.hold)
     margin = 3 * cfg.state_noise / min(cfg.recover_steps, H)   # min-max stats cover the corrective deltas
@@ -113,19 +100,10 @@ def train(robot, demos: Demos, out: str | Path, cfg: TrainConfig = TrainConfig()
     policy = SpherePolicy(robot, net, a_min, a_max, demos.task)
     lo, hi = robot.lower_limits.float(), robot.upper_limits.float()
     norm = policy.normalizer
-    ema = copy.deepcopy(net).requires_grad_(False)
-    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     abar = policy.schedule.alphas_cumprod
     T = abar.shape[0]
-    gen = torch.Generator().manual_seed(cfg.seed)
-    log_path = out.with_suffix(".log.jsonl")
-    log = open(log_path, "w")
-    info = {"config": asdict(cfg), "num_demos": len(demos), "num_states": len(q), "demo_seed": demos.seed}
-    log.write(json.dumps({"info": info}) + "\n")
-    t0, run = time.time(), 0.0
-    log_every = max(1, min(100, cfg.steps // 20))
-    bar = tqdm(range(cfg.steps), desc="train", disable=not progress, mininterval=5)
-    for step in bar:
+
+    def loss_fn() -> torch.Tensor:
         i = torch.randint(0, len(q), (cfg.batch,), generator=gen)
         tt = torch.randint(0, T, (cfg.batch,), generator=gen)
         eps = torch.randn(cfg.batch, H, 7, generator=gen)
@@ -138,32 +116,14 @@ def train(robot, demos: Demos, out: str | Path, cfg: TrainConfig = TrainConfig()
             cond = policy.features(qp, p_goal[i])
         a = abar[tt][:, None, None]
         xt = a.sqrt() * x0 + (1 - a).sqrt() * eps
-        loss = torch.nn.functional.mse_loss(net(xt, tt, cond), eps)
-        for g in opt.param_groups:
-            g["lr"] = _lr(step, cfg)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
-        with torch.no_grad():
-            d = min(cfg.ema, (1 + step) / (10 + step))
-            for pe, pn in zip(ema.parameters(), net.parameters()):
-                pe.mul_(d).add_(pn.detach(), alpha=1 - d)
-        lv = float(loss.detach())
-        run = 0.98 * run + 0.02 * lv if step else lv
-        if (step + 1) % log_every == 0:
-            log.write(json.dumps({"step": step + 1, "loss": run, "lr": _lr(step, cfg), "time_s": time.time() - t0}) + "\n")
-            log.flush()
-            bar.set_postfix(loss=f"{run:.4f}")
-        if (step + 1) % cfg.save_every == 0 or step + 1 == cfg.steps:
-            _save(policy, ema, out, dict(info, steps_done=step + 1, train_time_s=time.time() - t0))
-    log.close()
-    plot_loss(log_path, out.with_suffix(".loss.png"), "epsilon MSE (smoothed)",
-              "Sphere-manifold policy: DDPM training loss")
+        return torch.nn.functional.mse_loss(net(xt, tt, cond), eps)
+
+    def save(weights: ChunkDenoiser, info: dict) -> None:
+        SpherePolicy(robot, weights, policy.action_min, policy.action_max, policy.task).save(out, extra=info)
+
+    info = {"config": asdict(cfg), "num_demos": len(demos), "num_states": len(q), "demo_seed": demos.seed}
+    ema = fit(net, loss_fn, Schedule.of(cfg), out, info, save, desc="train", progress=progress,
+              plot=("epsilon MSE (smoothed)", "Sphere-manifold policy: DDPM training loss"))
     policy.net.load_state_dict(ema.state_dict())
+    policy.info = info
     return policy.eval()
-
-
-def _save(policy: SpherePolicy, ema: ChunkDenoiser, out: Path, info: dict) -> None:
-    snap = SpherePolicy(policy.robot, ema, policy.action_min, policy.action_max, policy.task)
-    snap.save(out, extra=info)

@@ -25,11 +25,9 @@ import torch
 import nudge
 from nudge.world import Box, Cylinder, DepthFrame, PinholeIntrinsics, Sphere, Union, look_at
 
-from .report import machine_info, markdown_table
-
 __all__ = [
     "BOXES", "CAMERA_EYE", "CAMERA_TARGET", "GRIDS", "K", "SPHERES", "PkBaseline", "bench_args", "camera_frame",
-    "machine_info", "markdown_table", "one_box", "ray_cast", "ray_hit", "camera_scene", "table_top", "time_call",
+    "one_box", "ray_cast", "ray_hit", "camera_scene", "table_top", "time_call",
     "write_results",
 ]
 
