@@ -9,12 +9,13 @@ import pytest
 import torch
 
 import nudge
+from nudge.bench.kit.planner import Planner, PlannerBase
 from nudge.bench.sphere.box_per_row import BoxPerRow
 from nudge.bench.sphere.contact import BoxContactChecker
 from nudge.bench.sphere.demos import generate_demos
 from nudge.bench.sphere.methods import Nudge, Vanilla
 from nudge.bench.sphere.policy import SpherePolicy, load_pretrained, pretrained_path
-from nudge.bench.sphere.rollout import evaluate, rollout
+from nudge.bench.sphere.rollout import Observation, evaluate, rollout
 from nudge.bench.sphere.task import SphereTask, make_episodes, solve_paths
 from nudge.bench.sphere.train import TrainConfig, build_dataset, train
 
@@ -115,23 +116,30 @@ def test_missing_checkpoint_says_how_to_train(tmp_path):
         SpherePolicy.load(tmp_path / "none.safetensors")
 
 
-class _Replay:
+class _Replay(PlannerBase):
     """A planner that replays given joint paths (to test the rollout loop and the metrics)."""
 
     name = "replay"
 
     def __init__(self, paths):
+        super().__init__()
         self.paths, self.t = paths, 0
 
-    def reset(self, episodes):
+    def begin(self, episodes):
+        super().begin(episodes)
         self.t = 0
 
-    def plan(self, q, p_goal, noise):
+    def plan(self, obs, noise):
+        q, p_goal = obs
+        assert isinstance(obs, Observation) and q.shape == (len(self.paths), 7) and p_goal.shape == (len(q), 3)
         H = noise.shape[1]
         idx = torch.arange(self.t, self.t + H + 1).clamp(max=self.paths.shape[1] - 1)
         seg = self.paths[:, idx].float()
         self.t += TASK.exec_steps
         return seg[:, 1:] - seg[:, :-1]
+
+    def stats(self):
+        return {"replans": self.t // TASK.exec_steps}
 
 
 def test_replayed_demonstrations_score_perfectly_and_boxes_on_the_path_are_contacts(robot, checker):
@@ -143,8 +151,11 @@ def test_replayed_demonstrations_score_perfectly_and_boxes_on_the_path_are_conta
     far = torch.tensor([[0.0, 0.0, -10.0]], dtype=torch.float64).expand(6, 3).clone()
     ep = Episodes(q[:, 0], q[:, -1], TASK.center_t() + TASK.radius * d1, far,
                   torch.full((6, 3), 0.05, dtype=torch.float64), seed=9)
-    res = rollout(_Replay(q), ep, TASK, robot, progress=False)
+    replay = _Replay(q)
+    assert isinstance(replay, Planner)
+    res = rollout(replay, ep, TASK, robot, progress=False)
     torch.testing.assert_close(res.q[:, :q.shape[1]].double(), q, atol=1e-5, rtol=0)
+    assert res.stats == {"replans": 9}                    # 72 steps, a replan every 8
     m = evaluate(res, ep, TASK, robot, checker)["summary"]
     assert m["reach"] == 100.0 and m["success"] == 100.0 and m["on_sphere"] == 100.0
     assert m["sphere_err_cm"] < 0.05 and m["coll_ep"] == 0.0
@@ -158,19 +169,16 @@ def test_replayed_demonstrations_score_perfectly_and_boxes_on_the_path_are_conta
 
 
 def test_rollout_clips_to_joint_limits(robot):
-    class Push:
+    class Push(PlannerBase):
         name = "push"
 
-        def reset(self, e):
-            pass
-
-        def plan(self, q, g, noise):
+        def plan(self, obs, noise):
             return torch.full_like(noise, 0.5)
 
     ep = make_episodes(robot, TASK, 2, seed=1, boxes=False)
     res = rollout(Push(), ep, TASK, robot, progress=False)
     assert torch.equal(res.q[:, -1], robot.upper_limits.float().expand(2, 7))
-    assert res.chunks.shape == (9, 2, 16, 7)
+    assert res.chunks.shape == (9, 2, 16, 7) and res.stats == {}
     # the commanded 0.5 rad per step is clipped to the velocity limit times the control period
     m = TASK.max_joint_step(robot)
     torch.testing.assert_close(m, torch.tensor([0.2175] * 4 + [0.261] * 3, dtype=torch.float64))
