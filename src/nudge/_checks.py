@@ -11,10 +11,11 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+import numpy as np
 import torch
 
-__all__ = ["check_tensor", "check_finite", "check_all_finite", "check_length", "check_weight", "is_compiling",
-           "FLOAT_DTYPES", "F32_MAX", "MAX_LENGTH"]
+__all__ = ["check_tensor", "check_finite", "check_all_finite", "check_length", "check_weight", "check_float32",
+           "is_compiling", "FLOAT_DTYPES", "F32_MAX", "MAX_LENGTH", "FAR"]
 
 #: The dtypes guidance computes in. float16 / bfloat16 are refused at the boundary: the
 #: hinge's squares and the kinematics' products lose too much there (cast the chunk).
@@ -25,6 +26,10 @@ F32_MAX = float(torch.finfo(torch.float32).max)
 #: metres. Far beyond any scene, and small enough that the cost's sums of squared
 #: penetrations stay finite in float32 (``(2e15)^2 * 1e4 spheres x steps < 3.4e38``).
 MAX_LENGTH = 1e15
+#: Per-dtype clamp of coordinates whose squares are summed (a far query point, a far IK
+#: target): the squares of three such coordinates stay finite (float32 overflows beyond
+#: 1.8e19), and nothing within it is changed (bit for bit).
+FAR = {torch.float32: 1e18, torch.float64: 1e150}
 
 
 def is_compiling() -> bool:
@@ -82,10 +87,18 @@ def check_weight(value: object, name: str) -> float:
         raise ValueError(f"{name} must be a number, got {value!r}") from None
     if not (math.isfinite(v) and v >= 0):
         raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
-    if v > F32_MAX:
-        raise ValueError(f"{name} = {v!r} is not representable in float32 (max {F32_MAX:.4g}): "
-                         f"it would be inf in a float32 chunk")
+    check_float32(v, name)
     return v
+
+
+def check_float32(value: object, name: str) -> None:
+    """Raise ``ValueError`` naming ``name`` if a finite constant (a number or an array of
+    them) has an entry beyond float32's range (``|x| > 3.4e38``): it would be inf in a
+    float32 chunk (the weights' rule, applied to every constant guidance multiplies by)."""
+    big = float(np.abs(np.asarray(value, dtype=np.float64)).max(initial=0.0))
+    if big > F32_MAX:
+        raise ValueError(f"{name} holds {big!r}, not representable in float32 (max {F32_MAX:.4g}): "
+                         f"it would be inf in a float32 chunk")
 
 
 def check_length(value: object, name: str, *, positive: bool = False) -> float:

@@ -47,7 +47,7 @@ from typing import NamedTuple
 
 import torch
 
-from ._checks import check_tensor, is_compiling
+from ._checks import FAR, check_tensor, is_compiling
 from ._consts import ConstCache
 from .robot.model import Robot
 
@@ -190,7 +190,7 @@ def _solve_flat(robot: Robot, T_t: torch.Tensor, q: torch.Tensor, cfg: IKConfig)
     ee = robot.end_effector
     c = ee.consts(q.dtype, q.device)
     k = _scalars(cfg)(q.dtype, q.device)
-    p_t = T_t[:, :3, 3]
+    p_t = T_t[:, :3, 3].clamp(-FAR[q.dtype], FAR[q.dtype])  # far targets: the squared error stays finite
     Rt4 = torch.cat([T_t[:, :3, :3], torch.zeros_like(p_t).unsqueeze(-1)], dim=-1)  # [R_t | 0]
     clamp = cfg.clamp_to_limits
     if clamp:

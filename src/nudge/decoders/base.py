@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from nudge._consts import ConstCache
-from .._checks import FLOAT_DTYPES, check_all_finite, check_tensor
+from .._checks import FLOAT_DTYPES, check_all_finite, check_float32, check_tensor
 from ..robot.model import Robot
 from .normalize import Normalizer
 
@@ -131,9 +131,13 @@ class ActionDecoder:
         scale = np.ones(k) if action_scale is None else np.broadcast_to(np.asarray(action_scale, float), (k,))
         if not (np.isfinite(scale).all() and (scale != 0).all()):
             raise ValueError(f"action_scale must be finite and non-zero, got {action_scale!r}")
+        check_float32(scale, "action_scale")
         self.action_scale = scale.copy()
         self._alpha = norm.scale[dims] * scale
         self._beta = norm.offset[dims] * scale
+        # float64 constants a float32 chunk would turn into inf (the weights' rule)
+        check_float32(self._alpha, "action_scale * normalizer.scale (the arm dims' alpha)")
+        check_float32(self._beta, "action_scale * normalizer.offset (the arm dims' beta)")
         self._affine = not (np.all(self._alpha == 1.0) and np.all(self._beta == 0.0))
         self._c = ConstCache(functools.partial(_affine_consts, self._alpha, self._beta, dims))
 

@@ -35,6 +35,7 @@ from typing import NamedTuple
 import torch
 
 from .. import rotations
+from .._checks import FAR
 from ..ik import IKConfig, IKResult, ik_pullback_unchecked, solve_ik_sequence_unchecked
 from .base import ActionDecoder, revcumsum
 
@@ -181,7 +182,8 @@ class EEFDelta(_EEFDecoder):
         ik = self._solve(T, q_t, state)
         R = T[..., :3, :3]
         R_prev = torch.cat([R_t, R[..., :-1, :, :]], dim=-3)
-        return ik.q, EEFContext(ik, ik.q, rot, R, T[..., :3, 3], R_prev)
+        far = FAR[T.dtype]  # a far target's lever arm (the IK clamps it the same way): finite products
+        return ik.q, EEFContext(ik, ik.q, rot, R, T[..., :3, 3].clamp(-far, far), R_prev)
 
     def _pullback(self, ctx: EEFContext, grad_q: torch.Tensor) -> torch.Tensor:
         g_p, g_w = self._twist_grad(ctx, grad_q)

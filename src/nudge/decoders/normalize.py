@@ -25,6 +25,8 @@ from typing import Mapping
 import numpy as np
 import torch
 
+from nudge._checks import check_float32
+
 __all__ = ["Normalizer", "MODES"]
 
 MODES = ("identity", "min_max", "mean_std", "quantiles", "quantile10")
@@ -62,6 +64,8 @@ class Normalizer:
             raise ValueError(f"scale {self.scale.shape} and offset {self.offset.shape} must be equal 1-D shapes")
         if not (np.isfinite(self.scale).all() and np.isfinite(self.offset).all() and (self.scale != 0).all()):
             raise ValueError("normalizer scale must be finite and non-zero, offset finite")
+        check_float32(self.scale, f"Normalizer({self.mode!r}).scale")
+        check_float32(self.offset, f"Normalizer({self.mode!r}).offset")
 
     @property
     def dim(self) -> int:

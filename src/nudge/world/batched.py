@@ -23,6 +23,7 @@ from typing import Iterable, Sequence
 
 import torch
 
+from nudge._checks import FAR
 from nudge._consts import ConstCache
 
 __all__ = ["ParamCache", "RigidPose", "Batch", "select_min", "columns_to_rows", "box_core"]
@@ -31,10 +32,9 @@ _F64 = torch.float64
 # Per-dtype "zero" scale: squares stay normal numbers, and it vanishes next to any
 # realistic coordinate.
 _EPS = {torch.float32: 1e-18, torch.float64: 1e-150}
-# Per-dtype clamp of the vectors whose length is taken: squares of three such
-# coordinates stay finite (float32 overflows beyond 1.8e19), and no point within it of
-# a shape is changed (see nudge.world.primitives, "far points").
-_BIG = {torch.float32: 1e18, torch.float64: 1e150}
+# Per-dtype clamp of the vectors whose length is taken: no point within it of a shape is
+# changed (see nudge.world.primitives, "far points", and nudge._checks.FAR).
+_BIG = FAR
 
 
 class ParamCache(ConstCache[tuple[torch.Tensor, ...]]):
