@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-__all__ = ["check_tensor", "check_finite", "check_all_finite", "check_length", "check_weight", "check_float32",
+__all__ = ["check_tensor", "check_data", "check_finite", "check_all_finite", "check_length", "check_weight", "check_float32",
            "is_compiling", "FLOAT_DTYPES", "F32_MAX", "MAX_LENGTH", "FAR"]
 
 #: The dtypes guidance computes in. float16 / bfloat16 are refused at the boundary: the
@@ -113,6 +113,14 @@ def check_length(value: object, name: str, *, positive: bool = False) -> float:
     return v
 
 
+def check_data(x: object, name: str) -> None:
+    """Raise ``ValueError`` naming ``name`` if ``x`` is a meta-device tensor (a shape
+    without values: any value check or copy would fail with a RuntimeError)."""
+    if isinstance(x, torch.Tensor) and x.is_meta:
+        raise ValueError(f"{name} is a meta-device tensor (shape {tuple(x.shape)}, no values): "
+                         f"pass a tensor on a real device (cpu or cuda)")
+
+
 def check_tensor(
     x: object,
     name: str,
@@ -132,6 +140,7 @@ def check_tensor(
     want = expected or "[..., " + ", ".join("*" if d is None else str(d) for d in last_dims) + "]"
     if not isinstance(x, torch.Tensor):
         raise ValueError(f"{name} must be a torch.Tensor of shape {want}, got {type(x).__name__}")
+    check_data(x, name)
     if not x.is_floating_point():
         raise ValueError(f"{name} must be a floating-point tensor (float32/float64), got {x.dtype}")
     if dtypes is not None and x.dtype not in dtypes:

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from nudge._checks import check_data
 from nudge._consts import build_constants
 
 __all__ = [
@@ -143,6 +144,7 @@ def _as_tensor(x: object) -> torch.Tensor:
 
 
 def _as_depth(depth: object, K: PinholeIntrinsics, scale: float) -> torch.Tensor:
+    check_data(depth, "depth")
     d = _as_tensor(depth)
     if d.ndim != 2 or tuple(d.shape) != (K.height, K.width):
         raise ValueError(f"depth must have shape [H, W] = [{K.height}, {K.width}] (from the intrinsics), "
@@ -171,7 +173,7 @@ def valid_depth_mask(depth: torch.Tensor, K: PinholeIntrinsics, flt: DepthFilter
         _raise_nonfinite(fin)
     ok = fin & (z > 0)
     n_ok = int(ok.sum())
-    if n_ok and int((z > flt.max_plausible).sum()) * 2 > n_ok:  # median above max_plausible
+    if n_ok and int((ok & (z > flt.max_plausible)).sum()) * 2 > n_ok:  # median of the finite depths above it
         raise ValueError(f"depth: most valid depths exceed {flt.max_plausible} m (median above it); "
                          f"is it in millimetres? pass DepthFilter(depth_scale=0.001)")
     valid = ok & (z >= flt.min_depth) & (z <= flt.max_depth)
@@ -193,6 +195,7 @@ def valid_depth_mask(depth: torch.Tensor, K: PinholeIntrinsics, flt: DepthFilter
 
 
 def _check_T(T: object, name: str = "T_world_camera") -> torch.Tensor:
+    check_data(T, name)
     T = torch.as_tensor(T, dtype=torch.float64)
     if T.shape != (4, 4) or not bool(torch.isfinite(T).all()):
         raise ValueError(f"{name} must be a finite [4, 4] transform, got shape {tuple(T.shape)}")
@@ -216,11 +219,13 @@ def _frame_mask(frame: DepthFrame, flt: DepthFilter, stride: int) -> tuple[torch
         z, valid = valid_depth_mask(z[::stride, ::stride], sub, dataclasses.replace(
             flt, flying_threshold=flt.flying_threshold * stride, depth_scale=1.0))
     if frame.exclude is not None:
+        check_data(frame.exclude, "exclude")
         ex = _as_tensor(frame.exclude).to(valid.device, torch.bool)
         if tuple(ex.shape) != (K.height, K.width):
             raise ValueError(f"exclude must have shape [{K.height}, {K.width}], got {tuple(ex.shape)}")
         valid = valid & ~ex[::stride, ::stride]
     if frame.labels is not None and frame.exclude_labels:
+        check_data(frame.labels, "labels")
         lab = _as_tensor(frame.labels).to(valid.device)
         if tuple(lab.shape) != (K.height, K.width):
             raise ValueError(f"labels must have shape [{K.height}, {K.width}], got {tuple(lab.shape)}")

@@ -33,6 +33,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from nudge._checks import check_data
 from nudge.world.perception import DepthFrame, PinholeIntrinsics
 from nudge.world.voxel import DEFAULT_MAX_VOXELS, VoxelESDF
 
@@ -177,6 +178,7 @@ def _integer(h: dict, key: str) -> int:
 def frame_message(frame: DepthFrame, q: Sequence[float] | None = None) -> bytes:
     """Encode a depth frame (intrinsics, ``T_world_camera``, capture stamp, optional joints)."""
     K = frame.intrinsics
+    check_data(frame.depth, "depth")
     d = frame.depth.detach().cpu().numpy() if isinstance(frame.depth, torch.Tensor) else np.asarray(frame.depth)
     T = torch.as_tensor(frame.T_world_camera, dtype=torch.float64).reshape(-1).tolist()
     h = dict(fx=float(K.fx), fy=float(K.fy), cx=float(K.cx), cy=float(K.cy), width=int(K.width),

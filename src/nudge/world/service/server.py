@@ -10,15 +10,17 @@ disappear with the next frame), rebuilds the ESDF from them (several cameras -> 
 map, each frame self-filtered at the joints it was captured with) and publishes an
 immutable snapshot stamped with the newest capture time and the oldest fused frame's
 (``oldest_stamp``: the client judges freshness by it, so a dead camera's obstacle is
-never served as fresh). Malformed, out-of-order and future-stamped frames are counted
-and skipped without touching the fused set. Clocks: stamps are ``time.time()`` seconds.
+never served as fresh). Malformed, out-of-order, future-stamped and badly stamped (NaN, inf,
+None: ``dropped["stamp"]``) frames are counted and skipped without touching the fused set. Clocks: stamps are ``time.time()`` seconds.
 
 Under load. ZMQ drops a message over ``max_message_bytes`` before buffering it
 (``MAXMSGSIZE``; it also drops that sender's connection, counted in ``disconnects``) and
 queues at most ``max_queued`` messages per sender connection (``RCVHWM``). The serve
 loop drains what queued up reading only headers, keeps per camera the two newest
 candidates (older ones are dropped, counted in ``dropped["superseded"]``), admits at most
-``max_cameras`` cameras (frames of more are dropped, ``dropped["cameras"]``), and then
+``max_cameras`` cameras (:mod:`nudge.world.cameras`: expired slots free themselves, a
+camera fused before is never locked out; frames of more are dropped,
+``dropped["cameras"]``), and then
 builds one map from the whole batch: memory stays bounded by the caps, and the newest
 frame never waits behind old ones' builds.
 """
@@ -33,6 +35,7 @@ from collections.abc import Sequence
 
 import torch
 
+from nudge.world.cameras import CameraSlots, check_stamp
 from nudge.world.perception import DepthFilter, DepthFrame
 from nudge.world.service.snapshot import require_zmq
 from nudge.world.voxel import VoxelESDF, grid_shape
@@ -89,9 +92,11 @@ class EsdfServer:
         depth_filter: :class:`DepthFilter` for every frame.
         robot: optional robot for the self-filter: each frame is filtered at the
             joints ``q`` it carries (frames without ``q`` are not self-filtered).
-        max_cameras: at most this many cameras are fused; frames of further camera ids
-            are dropped and counted (``dropped["cameras"]``) until a slot frees (a camera
-            whose frames age out of ``max_age``).
+        max_cameras: at most this many cameras are fused (:mod:`nudge.world.cameras`):
+            a new camera's frame takes the slot of cameras more than ``max_age`` behind it
+            (``dropped["expired"]``), or, when it was fused before, the stalest camera's
+            (``dropped["evicted"]``: a burst of one-shot ids never locks a real camera out);
+            else it is dropped and counted (``dropped["cameras"]``).
         max_message_bytes: larger frame messages are dropped by ZMQ before they are
             buffered (and counted, ``dropped["oversize"]`` / ``disconnects``).
         max_queued: frame messages ZMQ queues per sender connection (``RCVHWM``).
@@ -146,7 +151,8 @@ class EsdfServer:
         self.snapshots_address = self._pub.getsockopt(zmq.LAST_ENDPOINT).decode()
         self._latest: dict[str, DepthFrame] = {}
         self.seq, self.errors, self.last_error = 0, 0, ""
-        self.dropped = {"oversize": 0, "cameras": 0, "superseded": 0}
+        self.dropped = {"oversize": 0, "cameras": 0, "superseded": 0, "stamp": 0, "expired": 0, "evicted": 0}
+        self._slots = CameraSlots(max_cameras, self.max_age)
         self.disconnects = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -155,7 +161,8 @@ class EsdfServer:
         """Ingest one frame message, rebuild and publish; returns the snapshot (None if bad)."""
         return self.fuse_backlog([buf])
 
-    def _check_key(self, camera_id: str, stamp: float) -> None:
+    def _check_key(self, camera_id: str, stamp: object) -> float:
+        stamp = check_stamp(stamp, camera_id)
         now, prev = time.time(), self._latest.get(camera_id)
         if stamp > now + self.max_future:
             raise ValueError(f"frame from {camera_id!r} is stamped {stamp - now:.3f} s in the "
@@ -163,6 +170,7 @@ class EsdfServer:
         if prev is not None and stamp < prev.stamp:
             raise ValueError(f"frame from {camera_id!r} is older than the one already fused "
                              f"({stamp} < {prev.stamp}): out of order")
+        return stamp
 
     def check(self, frame: DepthFrame) -> None:
         """The cheap checks of a parsed frame (``ValueError``): not stamped in the future,
@@ -200,7 +208,7 @@ class EsdfServer:
         header is read; per camera the two newest are kept, older ones dropped."""
         try:
             if isinstance(item, DepthFrame):
-                cam, stamp = item.camera_id, float(item.stamp)
+                cam, stamp = item.camera_id, item.stamp
             else:
                 n = len(item) if not hasattr(item, "buffer") else len(item.buffer)
                 if n > self.max_message_bytes:  # transports ZMQ does not cap (inproc)
@@ -208,12 +216,13 @@ class EsdfServer:
                     raise ValueError(f"frame message of {n:,} bytes is over max_message_bytes="
                                      f"{self.max_message_bytes:,}")
                 cam, stamp = frame_key(peek_header(item)[0])
+            try:
+                stamp = check_stamp(stamp, cam)
+            except ValueError:
+                self.dropped["stamp"] += 1
+                raise
             self._check_key(cam, stamp)
-            if cam not in candidates and cam not in self._latest and \
-                    len(candidates.keys() | self._latest.keys()) >= self.max_cameras:
-                self.dropped["cameras"] += 1
-                raise ValueError(f"frame from camera {cam!r} dropped: {self.max_cameras} cameras are already "
-                                 f"fused (max_cameras={self.max_cameras}; {self.dropped['cameras']} dropped so far)")
+            self._admit(cam, stamp, candidates)
         except Exception as exc:  # noqa: BLE001 - malformed data: skip, never crash
             self._reject(exc)
             return
@@ -224,9 +233,25 @@ class EsdfServer:
             del kept[2:]
             self.dropped["superseded"] += 1
 
+    def _admit(self, cam: str, stamp: float, candidates: dict[str, list]) -> None:
+        """Give ``cam`` a slot (:class:`~nudge.world.cameras.CameraSlots`): expired cameras
+        free theirs, a camera fused before takes the stalest; else ``ValueError`` (counted)."""
+        held = {k: f.stamp for k, f in self._latest.items()}
+        held.update({k: max(s for s, _ in v) for k, v in candidates.items()})
+        try:
+            drop = self._slots.admit(cam, stamp, held)
+        except ValueError as exc:
+            self.dropped["cameras"] += 1
+            raise ValueError(f"{exc}; {self.dropped['cameras']} dropped so far") from None
+        why = "expired" if self._slots.expired(held, stamp) else "evicted"
+        for k in drop:
+            self._latest.pop(k, None)
+            candidates.pop(k, None)
+            self.dropped[why] += 1
+
     def _build(self, frames: dict[str, DepthFrame]) -> tuple[dict[str, DepthFrame], VoxelESDF]:
-        newest = max(f.stamp for f in frames.values())
-        latest = {k: f for k, f in frames.items() if newest - f.stamp <= self.max_age}
+        gone = set(self._slots.expired({k: f.stamp for k, f in frames.items()}))
+        latest = {k: f for k, f in frames.items() if k not in gone}
         esdf = VoxelESDF.from_depth(list(latest.values()), self.origin, self.shape, self.voxel_size,
                                     band=self.band, depth_filter=self.depth_filter, robot=self.robot)
         return latest, esdf
@@ -275,6 +300,7 @@ class EsdfServer:
             except Exception as exc:  # noqa: BLE001 - out-of-range data: skip, never crash
                 return self._reject(exc)
         self._latest = latest  # only frames that built a map join the fused set
+        self._slots.fused(latest)
         self.publish(esdf)
         return esdf
 
