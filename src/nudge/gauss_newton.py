@@ -50,6 +50,8 @@ The guided update with this rule, per chunk::
 A chunk without violated spheres has ``C = 0`` and ``g = 0``: ``s = 0``, it is returned
 unchanged. A chunk with ``C > 0`` but ``g = 0`` (only spheres that cannot move, e.g. on
 the base) cannot be helped by any step: ``s = 0`` too, never ``0 / 0``.
+A gradient whose squared norm overflows the dtype (float32: ``|g| > 1.8e19``) gets the
+same length computed from ``g / ||g||_inf`` (never a zero step from ``C / inf``).
 
 Shapes: ``A [..., H, d]``, ``g [..., H, d]``, ``C [...]``; everything runs inside the
 guided step on trusted tensors, without host synchronisation (so it compiles).
@@ -70,8 +72,8 @@ class GaussNewtonStep:
     """The per-chunk Gauss-Newton (Polyak) step rule for :class:`nudge.Guide` (module doc).
 
     Attributes:
-        gain: multiplier of the Polyak length ``2 C / ||g||^2``; finite, ``> 0``
-            (1: the linearised hinge lands on zero).
+        gain: multiplier of the Polyak length ``2 C / ||g||^2``; a finite number ``> 0``,
+            not a bool (1: the linearised hinge lands on zero).
         trust_region: largest total move ``||A0_tilde - A0_hat||_inf`` of one guide call,
             in normalized action units; finite ``> 0`` or ``inf`` (no bound).
         iters: Gauss-Newton iterations on the last denoising step (``k = 1``), an int
@@ -83,10 +85,12 @@ class GaussNewtonStep:
     iters: int = 1
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.gain, (int, float)) and math.isfinite(self.gain) and self.gain > 0):
+        if isinstance(self.gain, bool) or not (isinstance(self.gain, (int, float)) and math.isfinite(self.gain)
+                                               and self.gain > 0):
             raise ValueError(f"GaussNewtonStep.gain must be a finite number > 0 (1 = the Polyak length), "
                              f"got {self.gain!r}")
-        if not (isinstance(self.trust_region, (int, float)) and self.trust_region > 0
+        if isinstance(self.trust_region, bool) or not (isinstance(self.trust_region, (int, float))
+                                                       and self.trust_region > 0
                 and not math.isnan(self.trust_region)):
             raise ValueError(f"GaussNewtonStep.trust_region must be > 0 (normalized action units) or inf, "
                              f"got {self.trust_region!r}")
@@ -113,6 +117,11 @@ class GaussNewtonStep:
         nz = gg > 0
         tiny = torch.finfo(gg.dtype).tiny
         s = torch.where(nz, (2.0 * self.gain) * value / gg.clamp_min(tiny), torch.zeros_like(gg))
+        # ||g||^2 beyond the dtype (float32: |g| > 1.8e19): the same length from g / ||g||_inf,
+        # where the squares are in [0, 1] (else inf would make it a zero step of an active guide)
+        g_top = g_inf.clamp_min(tiny)
+        ss = (flat / g_top.unsqueeze(-1)).pow(2).sum(-1)  # ||g||^2 / ||g||_inf^2, in [1, H d]
+        s = torch.where(torch.isinf(gg), (2.0 * self.gain) * (value / g_top) / (g_top * ss.clamp_min(1.0)), s)
         s = s.clamp_max(w)
         if math.isfinite(self.trust_region):
             room = self.trust_region if moved is None else (self.trust_region - moved).clamp_min(0.0)

@@ -19,6 +19,16 @@ grid around what changed:
   grown by the reach, with the points inside it (so ``T``'s values are exact), and ``T``
   is written into a copy of the previous values.
 
+Frames are kept and dropped as the live server keeps them (:mod:`nudge.world.cameras`):
+a stamp must be a finite number of seconds or None (unstamped), a frame older than its
+camera's kept frame is out of order, at most ``max_cameras`` cameras are kept (a camera
+kept before is never locked out), and with ``max_age`` frames more than ``max_age``
+seconds behind the newest are dropped (their camera's obstacles go with them). Refused
+frames raise ``ValueError`` and leave the map as it was; :attr:`IncrementalESDF.counters`
+counts them. A frame without one valid pixel (all NaN, all zero) erases what its camera
+saw, as ``VoxelESDF.from_depth`` would; the update says so in ``last.reason`` and
+``counters["blank"]``.
+
 A camera whose pose, intrinsics, pixel stride or image size changed, or a first frame,
 rebuilds the whole grid. With a static camera and a small moving object the box is a
 small part of the grid; when the whole view changes (a moving camera), nothing is saved.
@@ -33,6 +43,7 @@ from dataclasses import dataclass
 
 import torch
 
+from nudge.world.cameras import CameraSlots, check_stamp
 from nudge.world.distance_transform import reach, voxelize
 from nudge.world.perception import (DepthFilter, DepthFrame, _check_T, frames_to_points, project_to_pixels,
                                     voxel_centres)
@@ -71,14 +82,23 @@ class IncrementalESDF:
     ``voxel_size``, ``band``, ``depth_filter``, ``robot`` / ``T_world_base`` /
     ``self_margin``, ``stride``, ``method``, ``margin``, ``max_voxels``, ``device``) except
     ``q``: with a ``robot``, each frame is self-filtered at its own ``DepthFrame.q`` (the
-    joints at capture time); a frame without ``q`` is not self-filtered.
+    joints at capture time); a frame without ``q`` is not self-filtered. ``max_cameras``
+    (default 16, the server's) and ``max_age`` (seconds behind the newest frame, default
+    None: frames never expire; the server's is 0.5) as :mod:`nudge.world.cameras` says.
+
+    :attr:`counters`: ``"blank"`` frames without a valid pixel (fused: they erase what
+    their camera saw), refused frames by reason (``"stamp"``, ``"out_of_order"``,
+    ``"cameras"``, ``"stale"``: more than ``max_age`` behind the newest kept frame), and cameras dropped from the kept set (``"expired"``, ``"evicted"``).
     """
 
     def __init__(self, origin: Sequence[float], shape: Sequence[int] | None = None, voxel_size: float = 0.02, *,
                  extent: Sequence[float] | None = None, band: float = 0.10, depth_filter: DepthFilter | None = None,
                  robot=None, T_world_base=None, self_margin: float = 0.02, stride: int | str = "auto",
                  method: str = "auto", margin: float = 0.0, max_voxels: int = DEFAULT_MAX_VOXELS,
-                 device: torch.device | str | None = None) -> None:
+                 device: torch.device | str | None = None, max_cameras: int = 16,
+                 max_age: float | None = None) -> None:
+        self.slots = CameraSlots(max_cameras, max_age)
+        self.counters = {"blank": 0, "stamp": 0, "out_of_order": 0, "cameras": 0, "stale": 0, "expired": 0, "evicted": 0}
         self.shape = grid_shape(shape, extent, voxel_size, max_voxels)
         self.origin = _check_origin(origin)
         self.voxel_size = float(voxel_size)
@@ -144,28 +164,69 @@ class IncrementalESDF:
         return ([min(b[0][a] for b in boxes) for a in range(3)], [max(b[1][a] for b in boxes) for a in range(3)])
 
     # ------------------------------------------------------------------ update
+    def _admit(self, frame: DepthFrame) -> tuple[list[str], str]:
+        """Check ``frame``'s stamp, order and slot; returns the cameras to drop for it and
+        why (``"expired"`` or ``"evicted"``); ``ValueError``, counted, when it is refused.
+        Changes nothing but the counters."""
+        cam = frame.camera_id
+        try:
+            stamp = None if frame.stamp is None else check_stamp(frame.stamp, cam)
+        except ValueError:
+            self.counters["stamp"] += 1
+            raise
+        prev = self._frames.get(cam)
+        if stamp is not None and prev is not None and prev.stamp is not None and stamp < prev.stamp:
+            self.counters["out_of_order"] += 1
+            raise ValueError(f"frame from {cam!r} is older than the one already fused ({stamp} < {prev.stamp}): "
+                             f"out of order")
+        held = {k: f.stamp for k, f in self._frames.items()}
+        if cam in self.slots.expired({**held, cam: stamp}):
+            self.counters["stale"] += 1
+            raise ValueError(f"frame from {cam!r} (stamp {stamp}) is more than max_age={self.slots.max_age} s "
+                             f"behind the newest kept frame: too old to fuse")
+        try:
+            drop = self.slots.admit(cam, stamp, held)
+        except ValueError:
+            self.counters["cameras"] += 1
+            raise
+        expired = [k for k in self.slots.expired(held, stamp) if k != cam]  # aged out by this frame
+        if expired:
+            return expired, "expired"
+        return drop, "evicted"
+
     def update(self, frame: DepthFrame) -> VoxelESDF:
         """Fuse ``frame`` (it replaces its camera's previous frame) and return the new
         snapshot (also :attr:`map`); :attr:`last` says what was recomputed."""
         if not isinstance(frame, DepthFrame):
             raise ValueError(f"frame must be a DepthFrame, got {type(frame).__name__}")
         cam = frame.camera_id
+        drop, gone = self._admit(frame)
         P_new, m_new = self._points(frame)
-        if self.map is None:
+        for k in drop:  # after the frame's own checks passed: a refused frame changes nothing
+            del self._frames[k], self._dense[k]
+        self.counters[gone] += len(drop)
+        blank = not bool(m_new[1].any())
+        self.counters["blank"] += blank
+        if drop:
+            region, why = "full", f"camera(s) {drop} dropped ({gone})"
+        elif self.map is None:
             region, why = "full", "first frame of the map"
         elif cam not in self._frames:
             region, why = "full", f"first frame of camera {cam!r}"
         else:
             region = self._changed_region(self._frames[cam], frame, *self._dense[cam], P_new, m_new)
             why = f"camera {cam!r} moved or changed its image geometry"
+        if blank:
+            why = f"camera {cam!r} sent a frame without a valid pixel: what it saw is erased; " + why
         self._frames[cam], self._dense[cam] = frame, (P_new, m_new)
+        self.slots.fused(self._frames)
         frames = list(self._frames.values())
         stamps = [f.stamp for f in frames if f.stamp is not None]
         stamp, oldest = (max(stamps), min(stamps)) if stamps else (None, None)
         n = self.shape[0] * self.shape[1] * self.shape[2]
         if region is None:
             values = self.map.values
-            self.last = UpdateInfo(None, 0, 0.0, False, "no pixel changed")
+            self.last = UpdateInfo(None, 0, 0.0, False, why if blank else "no pixel changed")
         else:
             pts = torch.cat([p for p, _ in self._dense.values()])
             masks = [m for _, m in self._dense.values()]
@@ -183,6 +244,6 @@ class IncrementalESDF:
                 T = tuple(slice(a, b) for a, b in zip(lo, hi))
                 values[T] = sub[T]
                 k = math.prod(b - a for a, b in zip(lo, hi))
-                self.last = UpdateInfo((tuple(lo), tuple(hi)), k, k / n, False, "changed pixels")
+                self.last = UpdateInfo((tuple(lo), tuple(hi)), k, k / n, False, why if blank else "changed pixels")
         self.map = VoxelESDF._trusted(values, self.origin, self.voxel_size, self.band, stamp, oldest)
         return self.map

@@ -39,8 +39,11 @@ spheres with ``d_safe = 0.02``): then the collision cost is computed exactly.
 Query: trilinear interpolation of the centre values, and its analytic gradient (the
 derivative of the same trilinear interpolant, see :meth:`VoxelESDF.distance`).
 Out of bounds (``oob="free"``, the default): the grid is treated as padded by two
-layers of ``+band`` (free) voxels, so the field blends to ``+band`` within 1.5 voxels
-outside the grid faces and is exactly ``+band`` with zero gradient beyond; the index
+layers of voxels, the inner one repeating the nearest face voxel and the outer one
+``+band`` (free). Inside the grid, up to its faces, the field interpolates grid values
+only (conservative: an obstacle at the outermost voxel keeps its distance on the face);
+it blends to ``+band`` between half a voxel and 1.5 voxels outside the faces and is
+exactly ``+band`` with zero gradient beyond; the index
 is clamped before every read, so no query reads out of bounds, and the field stays
 continuous. ``oob="raise"`` raises ``ValueError`` for any point outside the grid box.
 """
@@ -50,6 +53,7 @@ from __future__ import annotations
 import functools
 import math
 import numbers
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -187,6 +191,29 @@ def signed_from_frames(frames, pts, masks, origin: torch.Tensor, shape, voxel_si
     return _apply_margin(dist, in_band, margin, band)
 
 
+_PAD = 3
+"""Padding layers on each side of each axis (module doc, "Out of bounds")."""
+
+
+def _padded(shape: Sequence[int], dtype: torch.dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """An empty padded table ``[nx + 6, ny + 6, nz + 6]`` and its interior (a view)."""
+    pad = torch.empty(tuple(n + 2 * _PAD for n in shape), dtype=dtype, device=device)
+    return pad, pad[3:-3, 3:-3, 3:-3]
+
+
+def _fill_padding(pad: torch.Tensor, band: float) -> None:
+    """Fill the padding of ``pad`` around its interior ``pad[3:-3, 3:-3, 3:-3]``: the layer
+    next to each face repeats the face voxel (so the field inside the grid, up to its
+    faces, interpolates grid values only: an obstacle at the outermost voxel keeps its
+    distance on the face), the two layers beyond are ``+band`` (a query clamped to the
+    table's ends reads two ``+band`` corners: exactly ``+band``, zero gradient)."""
+    pad[2, 3:-3, 3:-3], pad[-3, 3:-3, 3:-3] = pad[3, 3:-3, 3:-3], pad[-4, 3:-3, 3:-3]
+    pad[2:-2, 2, 3:-3], pad[2:-2, -3, 3:-3] = pad[2:-2, 3, 3:-3], pad[2:-2, -4, 3:-3]
+    pad[2:-2, 2:-2, 2], pad[2:-2, 2:-2, -3] = pad[2:-2, 2:-2, 3], pad[2:-2, 2:-2, -4]
+    for shell in (pad[:2], pad[-2:], pad[:, :2], pad[:, -2:], pad[:, :, :2], pad[:, :, -2:]):
+        shell.fill_(band)
+
+
 def _build_tables(values: torch.Tensor, origin: tuple[float, float, float], voxel_size: float, band: float,
                   padded: torch.Tensor | None, dtype: torch.dtype, device: torch.device):
     """The query tables of :meth:`VoxelESDF.prepare` (built by ``ConstCache``, outside inference mode).
@@ -195,16 +222,17 @@ def _build_tables(values: torch.Tensor, origin: tuple[float, float, float], voxe
     if padded is not None and padded.dtype == dtype and padded.device == device:
         pad = padded
     else:
-        pad = torch.nn.functional.pad(values.to(device, dtype)[None, None], (2, 2, 2, 2, 2, 2),
-                                      value=band)
+        pad, inner = _padded(values.shape, dtype, device)
+        inner.copy_(values)
+        _fill_padding(pad, band)
     flat = pad.reshape(-1)
-    py, pz = ny + 4, nz + 4
+    py, pz = ny + 2 * _PAD, nz + 2 * _PAD
     inv = 1.0 / voxel_size
-    # Padded index: u = (p - origin) / voxel - 0.5 + 2 = A p + off.
+    # Padded index: u = (p - origin) / voxel - 0.5 + 3 = A p + off.
     A = torch.eye(3, dtype=dtype, device=device) * inv
-    off = (torch.tensor(origin, dtype=dtype, device=device) * -inv + 1.5).view(3, 1)
-    # Largest index below the last padded centre, in the query dtype: floor() <= n + 2.
-    top = torch.tensor([nx + 3, ny + 3, nz + 3], dtype=dtype, device=device)
+    off = (torch.tensor(origin, dtype=dtype, device=device) * -inv + (_PAD - 0.5)).view(3, 1)
+    # Largest index below the last padded centre, in the query dtype: floor() <= n + 4.
+    top = torch.tensor([nx + 5, ny + 5, nz + 5], dtype=dtype, device=device)
     hi = torch.nextafter(top, torch.zeros_like(top)).view(3, 1)
     idx_dt = torch.float64 if flat.numel() >= 2**24 else dtype  # exact integer arithmetic
     # Corner row 4 cx + 2 cy + cz: the strides, plus the corner's flat offset.
@@ -276,8 +304,8 @@ class VoxelESDF:
         """The constructor for a received grid (``values`` float32, e.g. a view of a
         message): the same checks and the same numbers as :class:`VoxelESDF`'s, in three
         passes that do not hold the GIL -- one ``aminmax`` (finiteness and emptiness),
-        the clamped values written into the interior of the padded table, and its two
-        padding layers filled with ``+band`` (``values`` is then a view of the padded
+        the clamped values written into the interior of the padded table, and its
+        padding filled (:func:`_fill_padding`) (``values`` is then a view of the padded
         float32 table)."""
         vs = _check_voxel_size(voxel_size)
         if values.ndim != 3 or values.dtype != torch.float32:
@@ -295,12 +323,9 @@ class VoxelESDF:
             if not (math.isfinite(float(lo)) and math.isfinite(float(hi))):
                 raise ValueError(f"values contain NaN/Inf (shape {tuple(values.shape)})")
             nx, ny, nz = values.shape
-            pad = torch.empty((nx + 4, ny + 4, nz + 4), dtype=torch.float32, device=values.device)
-            interior = pad[2:-2, 2:-2, 2:-2]
+            pad, interior = _padded(values.shape, torch.float32, values.device)
             torch.clamp(values, -float(band), float(band), out=interior)  # touches the memory once
-            for shell in (pad[:2], pad[-2:], pad[2:-2, :2], pad[2:-2, -2:], pad[2:-2, 2:-2, :2],
-                          pad[2:-2, 2:-2, -2:]):
-                shell.fill_(float(band))  # the two padding layers only
+            _fill_padding(pad, float(band))  # the two padding layers only
         self = cls.__new__(cls)
         self._set(interior, o, vs, float(band), stamp, "free", oldest_stamp, padded=pad)
         self._empty = bool(lo >= band)
@@ -385,7 +410,7 @@ class VoxelESDF:
         device costs no more than any other.
 
         The tables (built once per ``(dtype, device)`` and kept with the snapshot) are
-        the grid padded by two layers of ``+band`` and flattened, the affine map from
+        the grid padded (the face voxels repeated once, then ``+band``) and flattened, the affine map from
         points to padded centre indices, the upper clamp bound, the strides and the
         corner offsets. Call it off the control loop, e.g. where a new map arrives.
         """
@@ -518,9 +543,20 @@ class VoxelESDF:
                     f"format={_FILE_FORMAT!r}, values [nx, ny, nz] float tensor, origin, voxel_size, band, "
                     f"stamp, oob)")
         size = path.stat().st_size  # FileNotFoundError / PermissionError as they are
-        if size > 8 * max_voxels + (1 << 20):
+        budget = 8 * max_voxels + (1 << 20)
+        if size > budget:
             raise ValueError(f"{path}: {size:,} bytes, larger than any grid within max_voxels={max_voxels:,}; "
                              f"{expected}")
+        if zipfile.is_zipfile(path):  # the sizes its entries inflate to, from the zip's directory, before reading
+            try:
+                with zipfile.ZipFile(path) as z:
+                    infos = z.infolist()
+            except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError) as exc:
+                raise ValueError(f"{path}: not a readable VoxelESDF file ({exc}); {expected}") from None
+            inflated = sum(i.file_size for i in infos)
+            if len(infos) > 64 or inflated > budget:
+                raise ValueError(f"{path}: {len(infos)} zip entries inflating to {inflated:,} bytes, more than any "
+                                 f"grid within max_voxels={max_voxels:,} needs ({budget:,}); {expected}")
         try:
             d = torch.load(str(path), map_location="cpu", weights_only=True)
         except Exception as exc:  # noqa: BLE001 - UnpicklingError, RuntimeError (bad zip), EOFError, ...
