@@ -87,7 +87,7 @@ def check_arguments(args: argparse.Namespace) -> None:
 
     _check_address("--frames", args.frames)
     _check_address("--snapshots", args.snapshots)
-    if args.frames == args.snapshots:
+    if args.frames == args.snapshots and not args.frames.endswith(":*"):  # two "any free port" binds differ
         raise ValueError(f"--frames and --snapshots are both {args.frames!r}: give two different addresses")
     if not all(math.isfinite(v) for v in args.origin):
         raise ValueError(f"--origin {' '.join(map(str, args.origin))}: give 3 finite numbers (m)")
