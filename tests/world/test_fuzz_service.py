@@ -151,3 +151,37 @@ def test_fuzzed_backlogs_keep_the_caps_and_build_once_per_batch():
         assert srv.seq > 0 and srv.errors > 0
     finally:
         srv.stop()
+
+
+def test_fuzzed_inf_depths_are_no_return_in_every_builder():
+    """+inf pixels (no return) in any share, beside NaN and zeros, at any stride and depth
+    scale: never refused as millimetres, the same map as with NaN there, in the batch
+    builder, the incremental one and the server."""
+    from nudge.world import DepthFilter, IncrementalESDF
+
+    rng = np.random.default_rng(1306)
+    grid = dict(origin=(-0.2, -0.6, -0.1), extent=(1.4, 1.2, 0.8), voxel_size=0.04)
+    srv = EsdfServer(LOOPBACK, LOOPBACK, max_age=100.0, max_cameras=4, **grid)
+    inc = IncrementalESDF(grid["origin"], extent=grid["extent"], voxel_size=0.04)
+    try:
+        for i in range(24):
+            d = torch.from_numpy(_DEPTH).float()
+            u = torch.from_numpy(rng.uniform(size=d.shape)).float()
+            share = rng.uniform(0.0, 0.999)
+            d = torch.where(u < share, torch.tensor(math.inf), d)
+            d = torch.where((u > 0.999) & (u < 0.9995), torch.tensor(math.nan), d)
+            scale = float(rng.choice([1.0, 0.001]))
+            d = d / scale
+            flt = DepthFilter(depth_scale=scale)
+            stride = int(rng.integers(1, 4))
+            f = DepthFrame(d, INTR, torch.from_numpy(_T), stamp=time.time() - 1.0 + i * 0.01, camera_id="c0")
+            nan = DepthFrame(d.masked_fill(torch.isinf(d), math.nan), INTR, f.T_world_camera, stamp=f.stamp)
+            got = VoxelESDF.from_depth(f, depth_filter=flt, stride=stride, **grid)
+            want = VoxelESDF.from_depth(nan, depth_filter=flt, stride=stride, **grid)
+            assert torch.equal(got.values, want.values)
+            if scale == 1.0:
+                assert torch.equal(inc.update(f).values, VoxelESDF.from_depth(f, **grid).values)
+                assert srv.ingest(f) is not None, srv.last_error
+        assert srv.errors == 0
+    finally:
+        srv.stop()
