@@ -14,6 +14,12 @@ Under load (tables 2 and 3):
 - *refresh tail*: a publisher process sends maps of 100^3, 200^3 and 320^3 voxels at
   10 Hz; the control loop calls ``EsdfClient.snapshot()`` (timeout 20 ms) at about
   500 Hz: p50 / p99 / max of that call, and the share of calls that got a fresh map.
+- *refresh under load*: the publisher in this process (a thread, 200^3 maps at 10 Hz,
+  the flood case) while the control loop calls ``LiveWorld.refresh()`` at about 500 Hz
+  and allocates like an application (cyclic garbage, so the garbage collector runs):
+  p50 / p99 / max of ``refresh()``, before and after ``gc.freeze()`` in the same run
+  (the objects of start-up moved out of the collector's reach, so its full collections
+  no longer walk them while the receiver thread waits for the GIL).
 - *bursts* into a ``nudge serve-esdf`` process: 400 640x480 frames queued by one
   sender, 10 and 40 distinct camera ids, one 256 MB frame with a consistent header;
   each followed by one valid frame: the server's peak memory growth (``VmHWM``) and
@@ -27,6 +33,7 @@ Run::
 
 from __future__ import annotations
 
+import gc
 import multiprocessing
 import socket
 import statistics
@@ -54,12 +61,14 @@ def percentile(xs: list[float], p: float) -> float:
     return xs[min(len(xs) - 1, int(round(p / 100 * (len(xs) - 1))))]
 
 
-def publish_maps(addr: str, n: int, hz: float, seconds: float) -> None:  # runs in a spawned process
+def publish_maps(addr: str, n: int, hz: float, seconds: float, stop=None) -> None:  # a spawned process
+    """Publish ``n^3`` maps at ``hz`` for ``seconds`` (or until ``stop``, a ``threading.Event``, is set)."""
     import zmq
 
     from nudge.world.wire import snapshot_buffer
 
-    torch.set_num_threads(1)
+    if stop is None:  # its own process: one torch thread, like the server
+        torch.set_num_threads(1)
     pub = zmq.Context.instance().socket(zmq.PUB)
     pub.setsockopt(zmq.LINGER, 0)
     pub.setsockopt(zmq.SNDHWM, 2)  # like EsdfServer: a slow link drops old maps instead of queueing them
@@ -67,11 +76,12 @@ def publish_maps(addr: str, n: int, hz: float, seconds: float) -> None:  # runs 
     values = torch.full((n, n, n), 0.05)
     values[n // 2, n // 2, n // 2] = -0.01  # not empty
     t_next, t_end, seq = time.monotonic(), time.monotonic() + seconds, 0
-    while time.monotonic() < t_end:
+    while time.monotonic() < t_end and not (stop is not None and stop.is_set()):
         seq += 1
         pub.send(snapshot_buffer(VoxelESDF._trusted(values, (0, 0, 0), 0.02, 0.1, time.time()), seq), copy=False)
         t_next += 1.0 / hz
         time.sleep(max(0.0, t_next - time.monotonic()))
+    pub.close(0)
 
 
 def refresh_tail(n: int, seconds: float) -> dict:
@@ -103,6 +113,58 @@ def refresh_tail(n: int, seconds: float) -> dict:
     return dict(grid=f"{n}^3 ({4 * n**3 / 1e6:.0f} MB)", calls=len(ms), p50_ms=statistics.median(ms),
                 p99_ms=percentile(ms, 99), max_ms=max(ms), fresh_share=ok / len(ms), maps=len(seqs),
                 latency_ms=1e3 * statistics.median(lat) if lat else float("nan"))
+
+
+class _Node:
+    """A node of the application garbage in :func:`refresh_under_load` (a reference cycle)."""
+
+    def __init__(self, other=None) -> None:
+        self.other, self.data = other, [0.0] * 8
+
+
+def refresh_under_load(n: int, seconds: float, freeze: bool) -> dict:
+    """p50/p99/max of ``LiveWorld.refresh()`` with the publisher in this process (module doc)."""
+    import threading
+
+    addr = f"tcp://127.0.0.1:{free_port()}"
+    stop = threading.Event()
+    pub = threading.Thread(target=publish_maps, args=(addr, n, 10.0, seconds + 20, stop), daemon=True)
+    pub.start()
+    world = LiveWorld(EsdfClient(addr, timeout_s=0.02, max_age_s=0.5))
+    collections = [0]
+
+    def count(phase, info):
+        collections[0] += phase == "start" and info["generation"] == 2
+
+    try:
+        t_end = time.monotonic() + 20.0
+        while not world.refresh().ok and time.monotonic() < t_end:
+            time.sleep(0.01)
+        if freeze:
+            gc.collect()
+            gc.freeze()  # after start-up: what an application does once its imports and models are loaded
+        gc.callbacks.append(count)
+        times, ok = [], 0
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            for _ in range(200):  # an application's per-step garbage, with cycles
+                a = _Node()
+                a.other = _Node(a)
+            t0 = time.perf_counter()
+            ok += world.refresh().ok
+            times.append(time.perf_counter() - t0)
+            time.sleep(0.002)
+    finally:
+        if count in gc.callbacks:
+            gc.callbacks.remove(count)
+        gc.unfreeze()
+        stop.set()
+        world.client.close()
+        pub.join(10)
+    ms = [1e3 * t for t in times]
+    return dict(grid=f"{n}^3 ({4 * n**3 / 1e6:.0f} MB)", freeze="after start-up" if freeze else "no",
+                calls=len(ms), p50_ms=statistics.median(ms), p99_ms=percentile(ms, 99), max_ms=max(ms),
+                over_20ms=sum(t > 20.0 for t in ms), fresh_share=ok / len(ms), full_collections=collections[0])
 
 
 def vm_peak_mb(pid: int) -> float:
@@ -251,6 +313,13 @@ def main(argv: list[str] | None = None) -> None:
         ("publish to ready, median (ms)", "latency_ms")])
     print("snapshot(timeout_s=0.02) while maps arrive at 10 Hz:")
     print(tail_table)
+    loads = [refresh_under_load(200, 2.0 if args.quick else 10.0, freeze) for freeze in (False, True)]
+    load_table = markdown_table(loads, [
+        ("map", "grid"), ("gc.freeze()", "freeze"), ("refresh() calls", "calls"), ("p50 (ms)", "p50_ms"),
+        ("p99 (ms)", "p99_ms"), ("max (ms)", "max_ms"), ("calls over 20 ms", "over_20ms"),
+        ("fresh share", "fresh_share"), ("full collections", "full_collections")])
+    print("LiveWorld.refresh() with the publisher in this process (10 Hz), application garbage each step:")
+    print(load_table)
     burst_table = markdown_table(burst_rows, [
         ("burst, then one valid frame", "burst"), ("messages", "messages"), ("send (s)", "send_s"),
         ("server peak memory growth (MB)", "peak_growth_mb"), ("newest frame: capture to ready (ms)",
@@ -259,9 +328,11 @@ def main(argv: list[str] | None = None) -> None:
     if not args.quick:
         record = dict(command="python benchmarks/bench_service.py", machine=machine_info(), threads=1,
                       depth=f"{K.width}x{K.height}", fps=FPS, voxel_size=0.02, rows=[row], refresh_tail=tails,
-                      bursts=burst_rows)
+                      refresh_under_load=loads, bursts=burst_rows)
         write_results(args.out, "bench_service", record,
                       table + "\n\nsnapshot(timeout_s=0.02) while maps arrive at 10 Hz:\n\n" + tail_table
+                      + "\n\n`LiveWorld.refresh()` with the publisher in this process (10 Hz), application "
+                        "garbage each step, before and after `gc.freeze()`:\n\n" + load_table
                       + "\n\nBursts into `nudge serve-esdf`:\n\n" + burst_table)
 
 
