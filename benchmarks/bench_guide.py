@@ -40,7 +40,7 @@ def joint_delta_case(robot, cost, B, H, gen):
 def gauss_newton_case(robot, cost, B, H, gen, iters=1):
     """The joint-delta case with the Gauss-Newton step rule (``iters`` iterations at ``k = 1``)."""
     guide, A, q_t = joint_delta_case(robot, cost, B, H, gen)
-    return nudge.Guide(cost, guide.decoder, w=1e-2, step=nudge.GaussNewtonStep(iters=iters)), A, q_t
+    return nudge.Guide(cost, guide.decoder, w=1e-2, step_rule=nudge.GaussNewtonStep(iters=iters)), A, q_t
 
 
 def eef_delta_case(robot, cost, B, H, gen, reuse=True):

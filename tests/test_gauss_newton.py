@@ -201,7 +201,7 @@ def test_bad_options_say_what_to_give(bad, match):
         GN(**bad)
 
 
-def test_step_must_be_a_step_rule(setup):
+def test_step_rule_must_be_a_step_rule(setup):
     _, cost, dec, _, _ = setup
-    with pytest.raises(ValueError, match="GaussNewtonStep"):
-        nudge.Guide(cost, dec, w=1.0, step="gauss-newton")
+    with pytest.raises(ValueError, match="step_rule must be None .*GaussNewtonStep"):
+        nudge.Guide(cost, dec, w=1.0, step_rule="gauss-newton")

@@ -142,7 +142,7 @@ def test_a_fresh_guide_compiles_first_under_inference_mode(step):
     robot = nudge.load_robot("panda")
     world = Union([Box(center=(0.45, 0.0, 0.45), half_extents=(0.06, 0.08, 0.06))])
     guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointDelta(robot, action_scale=0.05), w=1.0,
-                        step=step)
+                        step_rule=step)
     step = torch.compile(lambda a, q: guide(a, q, 1, 10)[0], dynamic=False)
     g = torch.Generator().manual_seed(1)
     A = torch.randn(2, 16, 7, generator=g)

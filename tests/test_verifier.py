@@ -37,7 +37,7 @@ def _denoiser(target):
 def test_guided_chunks_pass_and_only_failures_fall_back(robot):
     dec = JointDelta(robot, action_scale=0.1)
     cost = nudge.CollisionCost(robot, BOX, d_safe=0.03)
-    guide = nudge.Guide(cost, dec, w=1e3, step=nudge.GaussNewtonStep(gain=2.0, iters=3))
+    guide = nudge.Guide(cost, dec, w=1e3, step_rule=nudge.GaussNewtonStep(gain=2.0, iters=3))
     nv = nudge.NudgeVerifier(guide, SafetyFilter(robot, BOX, margin=0.01))
     q_t = Q0.expand(2, 7).contiguous()
     target = _sweep_target(2)

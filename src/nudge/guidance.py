@@ -13,7 +13,7 @@ Weights: give ``w`` directly, or ``rho`` in ``[0, 1)`` with the gradient scale `
 
     rho_k = w_k kappa / (1 + w_k kappa)   <=>   w_k = rho_k / (kappa (1 - rho_k))
 
-Step rules: the paper's update above is the default (``step=None``). ``step=``
+Step rules: the paper's update above is the default (``step_rule=None``). ``step_rule=``
 :class:`~nudge.gauss_newton.GaussNewtonStep` sets the step length per chunk from the hinge
 residuals instead (a Polyak / Gauss-Newton step, ``s = min(w_k, gain 2C / ||dC/dA||^2,
 trust region)``, optionally iterated on the last step; derivation in
@@ -151,7 +151,7 @@ class Guide:
             is itself the schedule.
         clip: ``(low, high)`` bounds in normalized action coordinates applied after the
             nudge (as diffusers' ``clip_sample``), or None.
-        step: the step rule: None (default) for the paper's ``A0_hat - w_k dC/dA``, or a
+        step_rule: the step rule: None (default) for the paper's ``A0_hat - w_k dC/dA``, or a
             :class:`~nudge.gauss_newton.GaussNewtonStep` for the per-chunk residual-based
             step (``w_k`` is then its cap).
 
@@ -179,7 +179,7 @@ class Guide:
         kappa: "float | KappaCalibration | None" = None,
         schedule: str | tuple = "all",
         clip: tuple[float, float] | None = None,
-        step: GaussNewtonStep | None = None,
+        step_rule: GaussNewtonStep | None = None,
     ):
         if (w is None) == (rho is None):
             raise ValueError("give exactly one of w (raw weight) or rho (normalized weight, with kappa)")
@@ -213,9 +213,10 @@ class Guide:
         if clip is not None and not (len(clip) == 2 and clip[0] < clip[1]):
             raise ValueError(f"clip must be (low, high) with low < high, got {clip!r}")
         self.clip = clip
-        if step is not None and not isinstance(step, GaussNewtonStep):
-            raise ValueError(f"step must be None (the paper's update) or a nudge.GaussNewtonStep(...), got {step!r}")
-        self.step = step
+        if step_rule is not None and not isinstance(step_rule, GaussNewtonStep):
+            raise ValueError(f"step_rule must be None (the paper's update) or a nudge.GaussNewtonStep(...), "
+                             f"got {step_rule!r}")
+        self.step_rule = step_rule
 
     # ------------------------------------------------------------------ weights
     def weight(self, step: int, num_steps: int) -> float:
@@ -258,7 +259,7 @@ class Guide:
                   else "empty chunk" if A.shape[:-1].numel() == 0 else "")  # B = 0 or H = 0
         if reason:
             return A0_hat, GuideInfo(step, num_steps, 0.0, False, reason, state=state)
-        if self.step is not None:
+        if self.step_rule is not None:
             return self._call_gauss_newton(A, q_t, w, step, num_steps, state)
         if is_compiling() or torch.is_inference_mode_enabled():
             value, grad_A, A0_tilde, state = self._step(A, q_t, w, state)
@@ -271,7 +272,7 @@ class Guide:
 
     def _call_gauss_newton(self, A, q_t, w, step, num_steps, state):
         """:meth:`__call__` with the :class:`GaussNewtonStep` rule, on checked inputs."""
-        n = self.step.iterations(step)
+        n = self.step_rule.iterations(step)
         if is_compiling() or torch.is_inference_mode_enabled():
             out = self._gauss_newton(A, q_t, w, n, state)
         else:
@@ -283,7 +284,7 @@ class Guide:
 
     def _gauss_newton(self, A: torch.Tensor, q_t: torch.Tensor, w: float, iters: int, state: Any):
         """``(C, dC/dA at A, A0_tilde, next state, total step length [...])``, ``iters`` iterations."""
-        dec, rule = self.decoder, self.step
+        dec, rule = self.decoder, self.step_rule
         A_i, moved, s_total = A, None, None
         for it in range(iters):
             q, ctx = dec.decode_unchecked(A_i, q_t, state)
@@ -351,7 +352,7 @@ class Guide:
 
     def __repr__(self) -> str:
         what = f"rho={self.rho!r}, kappa={self.kappa!r}" if self.rho is not None else f"w={self.weights!r}"
-        rule = "" if self.step is None else f", step={self.step!r}"
+        rule = "" if self.step_rule is None else f", step_rule={self.step_rule!r}"
         return f"Guide({what}, schedule={self.schedule!r}{rule}, decoder={self.decoder!r}, cost={self.cost!r})"
 
 

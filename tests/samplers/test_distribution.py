@@ -113,7 +113,7 @@ def _stats(A):
 def test_obstacle_between_modes_keeps_proportions_and_means(robot, kind, schedule, step):
     world = _box_at(_hand(robot, 0.0))  # where the averaged estimate of early steps reaches
     guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointPose(robot), w=2.0,
-                        schedule=schedule, step=STEPS[step])
+                        schedule=schedule, step_rule=STEPS[step])
     bare, guided = _run(kind, None), _run(kind, guide)
     assert not torch.equal(bare, guided), "the obstacle must be touched during sampling"
     left_b, p_b = _stats(bare)
@@ -134,7 +134,7 @@ def test_obstacle_over_a_mode_is_left(robot, kind, schedule, step):
     world = _box_at(_hand(robot, 0.7))
     cost = nudge.CollisionCost(robot, world, d_safe=0.0)
     guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointPose(robot), w=2.0,
-                        schedule=schedule, step=STEPS[step])
+                        schedule=schedule, step_rule=STEPS[step])
     bare, guided = _run(kind, None), _run(kind, guide)
     hit_b = float((cost(bare)[0] > 0).double().mean())
     hit_g = float((cost(guided)[0] > 0).double().mean())

@@ -66,21 +66,21 @@ class Nudge:
         d_safe: safety margin of the hinge (metres).
         spheres: which sphere subset of the Panda guides (default "arm_hand": every
             moving link; the base spheres cannot move).
-        step: the guide's step rule (None: the paper's; or a :class:`nudge.GaussNewtonStep`).
+        step_rule: the guide's step rule (None: the paper's; or a :class:`nudge.GaussNewtonStep`).
     """
 
     def __init__(self, policy: SpherePolicy, rho: float, kappa: float, d_safe: float = 0.02,
-                 spheres: str = "arm_hand", schedule="all", step: nudge.GaussNewtonStep | None = None) -> None:
+                 spheres: str = "arm_hand", schedule="all", step_rule: nudge.GaussNewtonStep | None = None) -> None:
         self.policy, self.rho, self.kappa, self.d_safe, self.schedule = policy, rho, kappa, d_safe, schedule
-        self.step = step
+        self.step_rule = step_rule
         self.robot = policy.robot.with_spheres(spheres)
-        self.name = f"NUDGE{step_name(step)} rho={rho:g}" if isinstance(rho, (int, float)) else f"NUDGE{step_name(step)} rho={list(rho)}"
+        self.name = f"NUDGE{step_name(step_rule)} rho={rho:g}" if isinstance(rho, (int, float)) else f"NUDGE{step_name(step_rule)} rho={list(rho)}"
         self.guide = None
 
     def reset(self, episodes: Episodes) -> None:
         cost = nudge.CollisionCost(self.robot, episode_world(episodes), d_safe=self.d_safe)
         self.guide = nudge.Guide(cost, self.policy.decoder(), rho=self.rho, kappa=self.kappa, schedule=self.schedule,
-                                 step=self.step)
+                                 step_rule=self.step_rule)
 
     def plan(self, q, p_goal, noise):
         return self.policy.deltas(self.policy.sample(q, p_goal, guide=self.guide, noise=noise))
@@ -100,11 +100,11 @@ class NudgeVerified(Nudge):
     """
 
     def __init__(self, policy: SpherePolicy, rho: float, kappa: float, d_safe: float = 0.02, margin: float = 0.01,
-                 spheres: str = "arm_hand", schedule="all", step: nudge.GaussNewtonStep | None = None,
+                 spheres: str = "arm_hand", schedule="all", step_rule: nudge.GaussNewtonStep | None = None,
                  fallback: str = "backup", relative: bool = True) -> None:
-        super().__init__(policy, rho, kappa, d_safe, spheres, schedule, step)
+        super().__init__(policy, rho, kappa, d_safe, spheres, schedule, step_rule)
         self.margin, self.fallback, self.relative = margin, fallback, relative
-        self.name = f"NUDGE{step_name(step)} rho={rho:g} + verifier"
+        self.name = f"NUDGE{step_name(step_rule)} rho={rho:g} + verifier"
 
     def reset(self, episodes: Episodes) -> None:
         super().reset(episodes)

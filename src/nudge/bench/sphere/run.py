@@ -114,7 +114,7 @@ def select_gauss_newton(policy: SpherePolicy, calib: Episodes, kappa: float, noi
     scores, summaries = {}, {}
     for gain, iters in candidates:
         step = nudge.GaussNewtonStep(gain=gain, iters=iters)
-        res = rollout(Nudge(policy, rho, kappa, d_safe=d_safe, step=step), calib, task, robot, seed=noise_seed,
+        res = rollout(Nudge(policy, rho, kappa, d_safe=d_safe, step_rule=step), calib, task, robot, seed=noise_seed,
                       progress=False)
         s = evaluate(res, calib, task, robot, checker)["summary"]
         scores[(gain, iters)] = (s["success"], -s["coll_ep"], -round(s["sphere_err_cm"], 3), -iters, -gain)
@@ -162,8 +162,8 @@ def run_benchmark(policy: SpherePolicy, n_episodes: int = 200, n_calib: int = 20
     ms = methods(policy, cal.kappa, rhos, d_safe)
     ms.append(Nudge(policy, chosen, cal.kappa, d_safe=d_safe))
     ms[-1].name = f"NUDGE rho={chosen:g} (chosen on calibration)"
-    ms.append(Nudge(policy, GN_RHO, cal.kappa, d_safe=d_safe, step=gn))
-    ms.append(NudgeVerified(policy, GN_RHO, cal.kappa, d_safe=d_safe, step=gn))
+    ms.append(Nudge(policy, GN_RHO, cal.kappa, d_safe=d_safe, step_rule=gn))
+    ms.append(NudgeVerified(policy, GN_RHO, cal.kappa, d_safe=d_safe, step_rule=gn))
     for m in ms:
         t0 = time.perf_counter()
         res = rollout(m, episodes, task, robot, seed=noise_seed, progress=progress)
@@ -185,7 +185,7 @@ def run_benchmark(policy: SpherePolicy, n_episodes: int = 200, n_calib: int = 20
         record["sweep"][str(rho)] = evaluate(res, episodes, task, robot, checker)["summary"]
     for rho in (gn_sweep if sweep else ()):  # the chosen Gauss-Newton step over its cap, alone and verified
         for key, cls in (("sweep_gauss_newton", Nudge), ("sweep_gauss_newton_verifier", NudgeVerified)):
-            res = rollout(cls(policy, rho, cal.kappa, d_safe=d_safe, step=gn), episodes, task, robot, seed=noise_seed,
+            res = rollout(cls(policy, rho, cal.kappa, d_safe=d_safe, step_rule=gn), episodes, task, robot, seed=noise_seed,
                           progress=progress)
             record[key][str(rho)] = evaluate(res, episodes, task, robot, checker)["summary"]
     record["_episodes"] = episodes
