@@ -47,9 +47,9 @@ from scipy.spatial import cKDTree
 import nudge
 from nudge.bench.scenes import (BOXES, CAMERA_EYE, CAMERA_TARGET, GRIDS, K, SPHERES, bench_args, camera_frame,
                                 camera_scene, machine_info, markdown_table, ray_hit, time_call, write_results)
-from nudge.world import DepthFrame, IncrementalESDF, VoxelESDF, depth_to_points, look_at
+from nudge.perception import DepthFilter, DepthFrame, depth_to_points, frames_to_points, look_at
+from nudge.world import IncrementalESDF, VoxelESDF
 from nudge.world.distance_transform import voxelize
-from nudge.world.perception import DepthFilter, frames_to_points
 
 # Accuracy scene (a): three floating boxes (centre, half extents), sampled every 4 mm.
 ACC_BOXES = [((0.4, 0.0, 0.3), (0.05, 0.08, 0.06)), ((0.6, 0.25, 0.25), (0.1, 0.04, 0.1)),

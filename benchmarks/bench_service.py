@@ -37,7 +37,9 @@ import time
 import torch
 
 from nudge.bench.scenes import GRIDS, bench_args, camera_frame, machine_info, markdown_table, time_call, write_results
-from nudge.world import DepthFrame, DepthSender, EsdfClient, LiveWorld, PinholeIntrinsics, VoxelESDF
+from nudge.perception import DepthFrame, PinholeIntrinsics
+from nudge.world import VoxelESDF
+from nudge.world.service import DepthSender, EsdfClient, LiveWorld
 
 GRID = "1.6 x 1.6 x 1.2 m"
 FPS = 30.0
@@ -57,7 +59,7 @@ def percentile(xs: list[float], p: float) -> float:
 def publish_maps(addr: str, n: int, hz: float, seconds: float) -> None:  # runs in a spawned process
     import zmq
 
-    from nudge.world.wire import snapshot_buffer
+    from nudge.world.service.wire import snapshot_buffer
 
     torch.set_num_threads(1)
     pub = zmq.Context.instance().socket(zmq.PUB)
@@ -117,7 +119,7 @@ def burst(name: str, messages, frame, frames_addr: str, client, pid: int, push) 
     """Send ``messages`` (a burst) and then one valid frame; its map's latency, server memory."""
     import zmq
 
-    from nudge.world.wire import frame_message
+    from nudge.world.service.wire import frame_message
 
     base = vm_peak_mb(pid)
     t0 = time.perf_counter()
@@ -142,7 +144,7 @@ def bursts(quick: bool, frames_addr: str, snaps_addr: str, server) -> list[dict]
     """The bursts into the running server (``--max-cameras`` 16); ``cam0`` is a live camera."""
     import zmq
 
-    from nudge.world.wire import frame_message
+    from nudge.world.service.wire import frame_message
 
     frame = camera_frame()
     K, T, depth = frame.intrinsics, frame.T_world_camera, frame.depth

@@ -20,8 +20,8 @@ import torch
 import nudge
 from nudge.bench.sphere.policy import load_pretrained
 from nudge.bench.sphere.task import SphereTask, make_episodes
-from nudge.world import (DepthFrame, DepthSender, EsdfClient, EsdfServer, LiveWorld, PinholeIntrinsics,
-                         look_at, render_depth)
+from nudge.perception import DepthFrame, PinholeIntrinsics, look_at, render_depth
+from nudge.world.service import DepthSender, EsdfClient, EsdfServer, LiveWorld
 
 
 def main() -> int:

@@ -10,7 +10,7 @@ Quick start::
     value, grad_q = cost(torch.zeros(16, 7))     # q_traj [H, n_q] -> [], [H, n_q]
 """
 
-from nudge import decoders, ik, rotations, samplers, world
+from nudge import decoders, ik, perception, rotations, samplers, world
 from nudge.cost import CollisionCost, CostDiagnostics
 from nudge.gauss_newton import GaussNewtonStep
 from nudge.guidance import Guide, GuideInfo, KappaCalibration, calibrate_kappa, rho_to_w, w_to_rho
@@ -22,6 +22,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "world",
+    "perception",
     "decoders",
     "samplers",
     "ik",

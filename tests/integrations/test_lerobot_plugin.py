@@ -268,7 +268,8 @@ def test_live_esdf_world_from_a_running_service_guides(saved, tmp_path):
 
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
-    from nudge.world import DepthFrame, DepthSender, EsdfServer, PinholeIntrinsics, look_at, render_depth
+    from nudge.perception import DepthFrame, PinholeIntrinsics, look_at, render_depth
+    from nudge.world.service import DepthSender, EsdfServer
 
     server = EsdfServer("tcp://127.0.0.1:*", "tcp://127.0.0.1:*", origin=(-0.2, -0.6, -0.1),
                         extent=(1.2, 1.2, 1.0), voxel_size=0.04).start()

@@ -296,3 +296,15 @@ def case(request) -> Case:
 def primitive_case(request) -> Case:
     """The primitives that carry a surface sampler."""
     return request.param
+
+
+@pytest.fixture
+def server():
+    """A started ESDF server on loopback ports (the service tests, ``test_service_*.py``)."""
+    from _service import GRID, LOOPBACK
+
+    from nudge.world.service import EsdfServer
+
+    srv = EsdfServer(LOOPBACK, LOOPBACK, max_age=5.0, **GRID).start()
+    yield srv
+    srv.stop()

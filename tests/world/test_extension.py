@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from nudge.world import SDF, Box, EmptyWorld, Patch, Primitive, Sphere, Transform, Union
-from nudge.world.batched import Batch, ParamCache, RigidPose, length
+from nudge.world import SDF, Box, EmptyWorld, ParamCache, Patch, Primitive, RigidPose, Sphere, Transform, Union
+from nudge.world.batched import Batch, length
 from nudge.world.surface import sphere_grid
 
 
@@ -21,17 +21,17 @@ class Ellipsoid(Primitive):
     once for one shape or K stacked shapes."""
 
     batchable = True
-    _STACK = (False, False)
+    stack_rows = (False, False)
 
     def __init__(self, center, semi_axes) -> None:
         self.center = torch.as_tensor(center, dtype=torch.float64)
         self.semi_axes = torch.as_tensor(semi_axes, dtype=torch.float64)
-        self._pose = RigidPose(torch.eye(3, dtype=torch.float64), self.center)
+        self.pose = RigidPose(torch.eye(3, dtype=torch.float64), self.center)
         inv = (1.0 / self.semi_axes).reshape(3, 1)
-        self._p = ParamCache(inv, self.semi_axes.min().reshape(1, 1))
+        self.params = ParamCache(inv, self.semi_axes.min().reshape(1, 1))
 
     @staticmethod
-    def _eval(P, pose, params):
+    def evaluate(P, pose, params):
         inv, amin = params.get(P.dtype, P.device)
         D = pose.to_local(P)
         S = D * inv

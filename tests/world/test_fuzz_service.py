@@ -13,10 +13,11 @@ import pytest
 import torch
 from test_voxel_raycast import INTR, look_at, ray_cast
 
-from nudge.world import DepthFrame, PinholeIntrinsics, VoxelESDF
+from nudge.perception import DepthFrame, PinholeIntrinsics
+from nudge.world import VoxelESDF
 from nudge.world.service import EsdfServer
 from nudge.world.service.client import map_age
-from nudge.world.wire import ProtocolError, frame_message, parse_frame, parse_snapshot, snapshot_message
+from nudge.world.service.wire import ProtocolError, frame_message, parse_frame, parse_snapshot, snapshot_message
 
 zmq = pytest.importorskip("zmq")
 LOOPBACK = "tcp://127.0.0.1:*"

@@ -8,7 +8,8 @@ import pytest
 import torch
 from test_voxel_raycast import BOXES, INTR, SPHERES, look_at, ray_cast
 
-from nudge.world import DepthFrame, IncrementalESDF, VoxelESDF
+from nudge.perception import DepthFrame
+from nudge.world import IncrementalESDF, VoxelESDF
 
 ORIGIN, EXTENT, VS, BAND = (-0.2, -0.6, -0.1), (1.4, 1.2, 0.8), 0.02, 0.10
 EYES = {"front": (1.5, 0.0, 0.8), "side": (0.5, 1.2, 0.7)}

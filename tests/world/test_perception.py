@@ -12,15 +12,15 @@ import torch
 from test_voxel_raycast import INTR, TARGET, look_at, ray_cast, scene_sdf
 
 import nudge
-from nudge.world import (
+from nudge.perception import (
     DepthFilter,
     DepthFrame,
     PinholeIntrinsics,
-    VoxelESDF,
     depth_to_points,
     self_filter,
+    valid_depth_mask,
 )
-from nudge.world.perception import valid_depth_mask
+from nudge.world import VoxelESDF
 
 T0 = look_at((1.5, 0.0, 0.8), TARGET)
 

@@ -14,7 +14,8 @@ import pytest
 import torch
 from test_voxel_raycast import BOXES, EYES, SPHERES, TARGET, look_at, scene_sdf
 
-from nudge.world import DepthFrame, PinholeIntrinsics, VoxelESDF, depth_to_points
+from nudge.perception import DepthFrame, PinholeIntrinsics, depth_to_points
+from nudge.world import VoxelESDF
 
 W, H, FOVY = 320, 240, 50.0
 

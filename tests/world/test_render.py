@@ -9,7 +9,7 @@ from test_voxel_raycast import EYES, INTR, TARGET, ray_cast, scene_sdf
 from test_voxel_raycast import look_at as look_at_reference
 
 from nudge.world import HalfSpace, Sphere, Union
-from nudge.world.render import look_at, render_depth
+from nudge.perception import look_at, render_depth
 
 
 @pytest.mark.parametrize("eye", EYES[:3])

@@ -287,7 +287,7 @@ def test_save_load_round_trip(tmp_path, esdf):
 def test_rebuild_from_the_latest_frame_forgets_removed_obstacles():
     from test_voxel_raycast import BOXES, INTR, look_at, ray_cast
 
-    from nudge.world.perception import DepthFrame
+    from nudge.perception import DepthFrame
 
     T = look_at((1.5, 0.0, 0.8), (0.5, 0.0, 0.2))
     with_box = DepthFrame(torch.from_numpy(ray_cast(INTR, T)).float(), INTR, torch.from_numpy(T), stamp=1.0)
@@ -336,7 +336,7 @@ def test_non_finite_origin_raises_instead_of_an_empty_map(origin):
     from test_voxel_raycast import INTR, look_at
 
     depth = torch.full((INTR.height, INTR.width), 1.0)
-    frame = nudge.world.DepthFrame(depth, INTR, torch.from_numpy(look_at((1.5, 0, 0.8), (0.5, 0, 0.2))))
+    frame = nudge.perception.DepthFrame(depth, INTR, torch.from_numpy(look_at((1.5, 0, 0.8), (0.5, 0, 0.2))))
     with pytest.raises(ValueError, match="origin must be 3 finite numbers"):
         VoxelESDF.from_depth(frame, origin, extent=(1.0, 1.0, 1.0))
 

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from nudge.world import Box, Sphere, Union
-from nudge.world.perception import DepthFrame, PinholeIntrinsics
+from nudge.perception import DepthFrame, PinholeIntrinsics
 
 # Scene: a thick table slab (top at z = 0) and three floating obstacles.
 SPHERES = [((0.55, 0.15, 0.30), 0.08), ((0.35, -0.25, 0.20), 0.06)]

@@ -23,7 +23,8 @@ import numpy as np
 import torch
 
 import nudge
-from nudge.world import Box, Cylinder, DepthFrame, PinholeIntrinsics, Sphere, Union, look_at
+from nudge.perception import DepthFrame, PinholeIntrinsics, look_at
+from nudge.world import Box, Cylinder, Sphere, Union
 
 from .report import machine_info, markdown_table
 

@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
 
     import torch
 
-    from nudge.world.perception import DepthFilter
+    from nudge.perception import DepthFilter
     from nudge.world.service import EsdfServer
     from nudge.world.service.snapshot import require_zmq
 

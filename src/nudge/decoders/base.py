@@ -89,10 +89,25 @@ class Decoder(Protocol):
 class ActionDecoder:
     """Base class: normalization, action scale, arm dims, input checks.
 
-    Subclasses set ``native_dim`` and implement ``_decode(a [..., H, k], q_t, state)`` ->
-    ``(q, ctx)`` and ``_pullback(ctx, grad_q) -> dC/da [..., H, k]`` in physical units
-    (both trusted kernels: inputs come checked), and :meth:`next_state` when they keep
-    a warm start (see :class:`Decoder`).
+    A subclass (``examples/custom_decoder.py`` is a worked one) provides:
+
+    - ``native_dim`` (int >= 1): how many action dims it reads, ``k`` (e.g.
+      ``robot.n_q`` for joint targets, ``3 + rotation size`` for an end-effector pose).
+      Set it as a class attribute, or on ``self`` in ``__init__`` *before*
+      ``super().__init__(robot, ...)``: the base reads it there to size the action
+      (``action_dim`` defaults to it) and raises ``ValueError`` when it is missing or
+      not a positive int.
+    - ``_decode(a [..., H, k], q_t [..., n_q], state) -> (q [..., H, n_q], ctx)``: ``a``
+      are the physical arm actions (:meth:`physical`: normalization and
+      ``action_scale`` already applied), ``ctx`` whatever the pull-back needs.
+    - ``_pullback(ctx, grad_q [..., H, n_q]) -> dC/da [..., H, k]``: the analytic
+      vector-Jacobian product of ``_decode`` w.r.t. ``a`` (the base applies ``alpha``
+      and scatters it into the ``d`` action dims, zeros for the dims not read).
+
+    Both are trusted kernels (inputs come checked, same dtype and device; return that
+    dtype and device, no autograd needed: they run under ``torch.inference_mode()``).
+    A decoder that keeps a warm start overrides :meth:`check_state` and
+    :meth:`next_state` (see :class:`Decoder`).
 
     Args:
         robot: the robot whose joints the chunk drives.
@@ -103,7 +118,7 @@ class ActionDecoder:
             LIBERO OSC ``(0.05, 0.05, 0.05, 0.5, 0.5, 0.5)``.
     """
 
-    native_dim: int = 0
+    native_dim: int  # no default: each subclass says it (class doc)
 
     def __init__(
         self,
@@ -115,7 +130,12 @@ class ActionDecoder:
         action_scale: float | Sequence[float] | None = None,
     ):
         self.robot = robot
-        k = self.native_dim
+        k = getattr(self, "native_dim", None)
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+            raise ValueError(f"{type(self).__name__} must set native_dim, the number of action dims it reads "
+                             f"(an int >= 1, e.g. robot.n_q for joint targets), as a class attribute or on self "
+                             f"before super().__init__(robot, ...); got {k!r}")
+        k = self.native_dim = int(k)
         d = k if action_dim is None else int(action_dim)
         dims = list(range(k)) if arm_dims is None else [int(i) for i in arm_dims]
         if len(dims) != k or len(set(dims)) != k or not all(0 <= i < d for i in dims):

@@ -27,7 +27,7 @@ state statistics, and pick the joint dims. LeRobot 0.4 and 0.7 normalize outside
 policy (processors), so the policy sees normalized states and emits normalized actions: build the guide's decoder with :func:`action_normalizer` and pass
 :func:`state_normalizer` here, both from the same ``dataset_stats``.
 
-A world with a ``refresh()`` method (:class:`nudge.world.LiveWorld` over the ESDF
+A world with a ``refresh()`` method (:class:`nudge.world.service.LiveWorld` over the ESDF
 service) is refreshed once per chunk, at the start of its sampling run, so every guided
 step of one chunk sees one consistent map.
 
@@ -244,7 +244,7 @@ def attach(policy, guide, *, state_norm: Normalizer | None = None,
         state_norm: normalizer of ``observation.state`` (:func:`state_normalizer`); identity if None.
         joint_dims: indices of the robot's joints in the state vector (default: the first ``n_q``).
         q_from_state: or a function ``state [B, state_dim] (normalized) -> q_t [B, n_q]``.
-        refresh_world: call the world's ``refresh()`` (a :class:`nudge.world.LiveWorld`) once per
+        refresh_world: call the world's ``refresh()`` (a :class:`nudge.world.service.LiveWorld`) once per
             chunk; False where the caller pins the map itself.
 
     Raises:

@@ -40,7 +40,9 @@ _BIG = {torch.float32: 1e18, torch.float64: 1e150}
 class ParamCache(ConstCache[tuple[torch.Tensor, ...]]):
     """Float64 master copies of tensors plus their casts per ``(dtype, device)``.
 
-    Tensors whose index is in ``eps_scaled`` are multiplied by the dtype's ``eps``.
+    ``ParamCache(*tensors, eps_scaled=())`` takes float64 tensors (TypeError otherwise);
+    those whose index is in ``eps_scaled`` are multiplied by the dtype's ``eps`` (1e-18
+    in float32, 1e-150 in float64: a "zero" whose square is still a normal number).
     It is a :class:`~nudge._consts.ConstCache` of the casts: made outside inference mode
     (an SDF first queried inside ``torch.inference_mode()`` still composes with autograd
     later), CPU float32 and float64 filled eagerly, so compiled CPU code never takes the
@@ -93,6 +95,9 @@ def affine(c: torch.Tensor, M: torch.Tensor, P: torch.Tensor, k: int | None) -> 
 
 class RigidPose:
     """Pose ``T_world_local = (R, t)`` shared by Sphere, Box, Cylinder and ``Transform``.
+
+    ``RigidPose(R [3, 3], t [3])``, both float64 (``R`` a rotation, ``R_world_local``;
+    ``t`` the local origin in the world).
 
     Internally points travel as columns ``P [3, N]`` (the per-point math is then
     contiguous along ``N``: several times faster on CPU than ``[N, 3]`` rows) and
@@ -173,21 +178,22 @@ def box_core(Q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 class Batch:
     """``K >= 2`` primitives of one class evaluated as one.
 
-    The class provides ``_eval(P, pose, params) -> (dist [..., 1, N], G [..., 3, N])``
-    (``G`` in the frame of ``pose``), ``_STACK`` (``ParamCache.stack``'s ``rows``) and
-    each member its ``_pose`` and ``_p``; :meth:`query` returns ``dist [K, 1, N]`` and
-    world gradient columns ``G [K, 3, N]``, row ``i`` being ``members[i]``'s.
+    The class provides ``evaluate(P, pose, params) -> (dist [..., 1, N], G [..., 3, N])``
+    (``G`` in the frame of ``pose``), ``stack_rows`` (``ParamCache.stack``'s ``rows``) and
+    each member its ``pose`` and ``params`` (the :class:`~nudge.world.Primitive` contract);
+    :meth:`query` returns ``dist [K, 1, N]`` and world gradient columns ``G [K, 3, N]``,
+    row ``i`` being ``members[i]``'s.
     """
 
     def __init__(self, members: Sequence[object]) -> None:
         self.kind = type(members[0])
         self.k = len(members)
-        self.pose = RigidPose.stack([m._pose for m in members])  # type: ignore[attr-defined]
-        caches = [m._p for m in members]  # type: ignore[attr-defined]
-        self.params = ParamCache.stack(caches, self.kind._STACK)  # type: ignore[attr-defined]
+        self.pose = RigidPose.stack([m.pose for m in members])  # type: ignore[attr-defined]
+        caches = [m.params for m in members]  # type: ignore[attr-defined]
+        self.params = ParamCache.stack(caches, self.kind.stack_rows)  # type: ignore[attr-defined]
 
     def query(self, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        dist, G = self.kind._eval(P, self.pose, self.params)  # type: ignore[attr-defined]
+        dist, G = self.kind.evaluate(P, self.pose, self.params)  # type: ignore[attr-defined]
         return dist, self.pose.to_world(G, False)
 
 

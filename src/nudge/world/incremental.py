@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import torch
 
 from nudge.world.distance_transform import reach, voxelize
-from nudge.world.perception import (DepthFilter, DepthFrame, _check_T, frames_to_points, project_to_pixels,
+from nudge.perception.depth import (DepthFilter, DepthFrame, _check_T, frames_to_points, project_to_pixels,
                                     voxel_centres)
 from nudge.world.voxel import (
     DEFAULT_MAX_VOXELS,

@@ -28,7 +28,7 @@ cache), so the hot path does no conversions; no Python branching on tensor value
 it runs under ``torch.inference_mode()`` and ``torch.compile``. Rotations are
 ``R_world_local`` (3x3) or a ``wxyz`` quaternion.
 
-Each class's math is its ``_eval`` staticmethod, written for one shape or K stacked
+Each class's math is its ``evaluate`` staticmethod, written for one shape or K stacked
 shapes of the class (:mod:`nudge.world.batched`): ``Union`` evaluates all its boxes
 (spheres, ...) with the very same code in one pass, for every class that says so with
 ``batchable = True`` (see :class:`Primitive`, the base to subclass for a new
@@ -193,39 +193,56 @@ def query_columns(sdf: object, P: torch.Tensor, rows: bool) -> tuple[torch.Tenso
 
 
 class Primitive(AnalyticSDF):
-    """Base of the analytic primitives, and the one to subclass for a new one.
+    """Base of the analytic primitives, and the one to subclass for a new one
+    (``examples/custom_primitive.py`` is a worked torus).
 
-    A primitive's math is the staticmethod ``_eval(P, pose, params) -> (dist [..., 1, N],
-    G [..., 3, N])`` (``G`` in ``pose``'s frame), written for one shape (``P [3, N]``
-    columns, ``params`` one shape's :class:`~nudge.world.batched.ParamCache`) and, with
-    per-point vectors along dim ``-2`` and reductions over ``-2`` with ``keepdim``, for
-    K stacked shapes too (results ``[K, 1, N]`` / ``[K, 3, N]``). Each instance sets
+    The contract. A subclass implements one staticmethod and sets two attributes:
 
-    - ``_pose``: a :class:`~nudge.world.batched.RigidPose` mapping world points into the
-      shape's frame (``IDENTITY``, the default, where ``_eval`` does its own affine map);
-    - ``_p``: a :class:`~nudge.world.batched.ParamCache` of its float64 parameters;
+    - ``evaluate(P, pose, params) -> (dist, G)``, the shape's math. ``P [3, N]`` are
+      the query points as *columns* (world frame, float32 or float64, already
+      validated: finite, ``|x| <= 1e30``; possibly a transposed view); ``pose`` is the
+      instance's :attr:`pose`, ``params`` its :attr:`params`. ``pose.to_local(P)`` gives
+      the points in the shape's frame, ``params.get(P.dtype, P.device)`` the parameter
+      tensors already cast to ``P``'s dtype and device (never cast on the hot path).
+      Returns ``dist [1, N]`` (signed distance: ``> 0`` outside, ``< 0`` inside,
+      ``|dist|`` the Euclidean distance to the surface, or a lower bound of it) and
+      ``G [3, N]``, the analytic gradient of ``dist`` w.r.t. the *local* point (the base
+      rotates it to the world with ``pose``), unit length and pointing away from the
+      obstacle; where ``dist`` is not differentiable return a fixed unit vector (never
+      NaN). Both in ``P``'s dtype and on its device, no Python branching on tensor
+      values, no autograd needed (it runs under ``torch.inference_mode()``).
+    - ``pose``: a :class:`~nudge.world.RigidPose` ``(R_world_local, t)`` mapping world
+      points into the shape's frame (default the identity, for shapes that do their own
+      affine map).
+    - ``params``: a :class:`~nudge.world.ParamCache` of the shape's float64 parameter
+      tensors (``eps_scaled`` ones are multiplied by a tiny per-dtype ``eps``: add such
+      a vector before normalising to get a fixed direction where the vector is zero).
 
-    and the class sets ``_STACK``, one flag per ``_p`` tensor: True for ``addmm``
+    Batching in a :class:`~nudge.world.Union` (optional). A class whose own body says
+    ``batchable = True`` has all its children of a Union evaluated in one K-stacked
+    call of ``evaluate``: ``pose`` and ``params`` are then K stacked ones
+    (``params.k == K``) and results must be ``dist [K, 1, N]``, ``G [K, 3, N]``. Write
+    ``evaluate`` for both at once: per-point vectors along dim ``-2``, reductions over
+    ``-2`` with ``keepdim``, parameters shaped ``[m, 1]`` (broadcast over ``N``). The
+    class then sets ``stack_rows``, one flag per ``params`` tensor: True for ``addmm``
     operands (concatenated when stacked: ``[m, 3] -> [K m, 3]``), False for the rest
-    (stacked on a new leading dim: ``[3, 1] -> [K, 3, 1]``).
-
-    ``batchable`` (a class attribute) says whether :class:`~nudge.world.Union` may
-    evaluate all its children of exactly this class in one K-stacked pass of ``_eval``
-    (:class:`~nudge.world.batched.Batch`) and may trust their gradients to be finite
-    and their ``is_empty`` to stay False. It is never inherited: a class is batchable
-    only if its own body says ``batchable = True`` (a subclass may change the math,
-    so a subclass of ``Box`` is queried on its own until it declares otherwise).
+    (stacked on a new leading dim: ``[3, 1] -> [K, 3, 1]``). A batchable class also
+    promises finite gradients and ``is_empty`` False. ``batchable`` is never inherited:
+    a subclass of ``Box`` that changes the math is queried on its own until its body
+    declares otherwise.
 
     ``patches() -> list[Patch]`` describes the surface for figures
     (:mod:`nudge.world.surface`); a primitive without it can still be queried, only
     :func:`nudge.viz.draw_world` cannot draw it. Adding a primitive needs nothing
-    else: no registry in ``Union`` and none in the drawing code.
+    else: no registry in ``Union`` and none in the drawing code. The base supplies
+    ``distance(points [..., 3]) -> (dist [...], grad [..., 3])`` (validated, the SDF
+    protocol) and ``is_empty`` (False).
     """
 
     batchable: ClassVar[bool] = False
-    _pose: RigidPose = IDENTITY
-    _p: ParamCache
-    _STACK: ClassVar[tuple[bool, ...]] = ()
+    pose: RigidPose = IDENTITY
+    params: ParamCache
+    stack_rows: ClassVar[tuple[bool, ...]] = ()
 
     def __init_subclass__(cls, **kwargs) -> None:
         super().__init_subclass__(**kwargs)
@@ -233,11 +250,11 @@ class Primitive(AnalyticSDF):
             cls.batchable = False  # never inherited (class doc)
 
     def _query(self, P: torch.Tensor, rows: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        dist, G = self._eval(P, self._pose, self._p)
-        return dist, self._pose.to_world(G, rows)
+        dist, G = self.evaluate(P, self.pose, self.params)
+        return dist, self.pose.to_world(G, rows)
 
     @staticmethod
-    def _eval(
+    def evaluate(
         P: torch.Tensor, pose: RigidPose, params: ParamCache
     ) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError
@@ -251,17 +268,17 @@ class Sphere(Primitive):
     """
 
     batchable = True
-    _STACK = (False, False)
+    stack_rows = (False, False)
 
     def __init__(self, center: Sequence[float] | torch.Tensor, radius: float) -> None:
         self.center = param_f64(center, "center", (3,))
         self.radius = float(_positive(radius, "radius"))
-        self._pose = RigidPose(torch.eye(3, dtype=_F64), self.center)
+        self.pose = RigidPose(torch.eye(3, dtype=_F64), self.center)
         e_z = torch.tensor([[0.0], [0.0], [1.0]], dtype=_F64)
-        self._p = ParamCache(e_z, torch.tensor([[self.radius]], dtype=_F64), eps_scaled=(0,))
+        self.params = ParamCache(e_z, torch.tensor([[self.radius]], dtype=_F64), eps_scaled=(0,))
 
     @staticmethod
-    def _eval(
+    def evaluate(
         P: torch.Tensor, pose: RigidPose, params: ParamCache
     ) -> tuple[torch.Tensor, torch.Tensor]:
         eps_z, r = params.get(P.dtype, P.device)
@@ -291,7 +308,7 @@ class Box(Primitive):
     """
 
     batchable = True
-    _STACK = (False,)
+    stack_rows = (False,)
 
     def __init__(
         self,
@@ -302,11 +319,11 @@ class Box(Primitive):
         self.center = param_f64(center, "center", (3,))
         self.half_extents = _positive(half_extents, "half_extents", (3,))
         self.rotation = rotation_from(rotation)
-        self._pose = RigidPose(self.rotation, self.center)
-        self._p = ParamCache(self.half_extents.reshape(3, 1))
+        self.pose = RigidPose(self.rotation, self.center)
+        self.params = ParamCache(self.half_extents.reshape(3, 1))
 
     @staticmethod
-    def _eval(
+    def evaluate(
         P: torch.Tensor, pose: RigidPose, params: ParamCache
     ) -> tuple[torch.Tensor, torch.Tensor]:
         (h,) = params.get(P.dtype, P.device)
@@ -337,7 +354,7 @@ class Capsule(Primitive):
     """
 
     batchable = True
-    _STACK = (True, True, False, False, False)
+    stack_rows = (True, True, False, False, False)
 
     def __init__(
         self,
@@ -358,10 +375,10 @@ class Capsule(Primitive):
         M = torch.cat([torch.eye(3, dtype=_F64), w[None]])
         c = (-(M @ self.a) + 0.0).reshape(4, 1)
         r = torch.tensor([[self.radius]], dtype=_F64)
-        self._p = ParamCache(M, c, u.reshape(3, 1), e.reshape(3, 1), r, eps_scaled=(3,))
+        self.params = ParamCache(M, c, u.reshape(3, 1), e.reshape(3, 1), r, eps_scaled=(3,))
 
     @staticmethod
-    def _eval(
+    def evaluate(
         P: torch.Tensor, pose: RigidPose, params: ParamCache
     ) -> tuple[torch.Tensor, torch.Tensor]:
         M, c, u, eps_e, r = params.get(P.dtype, P.device)
@@ -393,7 +410,7 @@ class Cylinder(Primitive):
     """
 
     batchable = True
-    _STACK = (False, False)
+    stack_rows = (False, False)
 
     def __init__(
         self,
@@ -408,12 +425,12 @@ class Cylinder(Primitive):
         self.axis = _unit(axis, "axis")
         ex = _perpendicular(self.axis)
         R = torch.stack([ex, torch.linalg.cross(self.axis, ex), self.axis], dim=1)
-        self._pose = RigidPose(R, self.center)
+        self.pose = RigidPose(R, self.center)
         rh = torch.tensor([[self.radius], [self.half_height]], dtype=_F64)
-        self._p = ParamCache(rh, torch.tensor([[1.0], [0.0]], dtype=_F64), eps_scaled=(1,))
+        self.params = ParamCache(rh, torch.tensor([[1.0], [0.0]], dtype=_F64), eps_scaled=(1,))
 
     @staticmethod
-    def _eval(
+    def evaluate(
         P: torch.Tensor, pose: RigidPose, params: ParamCache
     ) -> tuple[torch.Tensor, torch.Tensor]:
         rh, eps_x = params.get(P.dtype, P.device)
@@ -444,25 +461,25 @@ class HalfSpace(Primitive):
     """
 
     batchable = True
-    _STACK = (True, True, False)
+    stack_rows = (True, True, False)
 
     def __init__(self, normal: Sequence[float] | torch.Tensor, offset: float) -> None:
         self.normal = _unit(normal, "normal")
         self.offset = float(param_f64(offset, "offset", ()))
         c = torch.tensor([[-self.offset]], dtype=_F64)
-        self._p = ParamCache(self.normal[None], c, self.normal.reshape(3, 1))
+        self.params = ParamCache(self.normal[None], c, self.normal.reshape(3, 1))
 
     @staticmethod
-    def _eval(
+    def evaluate(
         P: torch.Tensor, pose: RigidPose, params: ParamCache
     ) -> tuple[torch.Tensor, torch.Tensor]:
         n, c, n_col = params.get(P.dtype, P.device)
         return affine(c, n, P, params.k), n_col.expand(*n_col.shape[:-1], P.shape[1])
 
     def _query(self, P: torch.Tensor, rows: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        dist, G = self._eval(P, self._pose, self._p)
+        dist, G = self.evaluate(P, self.pose, self.params)
         if rows:  # a contiguous copy of the normal beats an mm
-            G = self._p.get(P.dtype, P.device)[0].expand(P.shape[1], 3).contiguous()
+            G = self.params.get(P.dtype, P.device)[0].expand(P.shape[1], 3).contiguous()
         return dist, G
 
     def patches(self) -> list[Patch]:

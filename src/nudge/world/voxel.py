@@ -179,7 +179,7 @@ def signed_from_frames(frames, pts, masks, origin: torch.Tensor, shape, voxel_si
     ``masks`` from :func:`~nudge.world.perception.frames_to_points`): the signed grid
     ``[nx, ny, nz]`` float32, computed within ``region`` only (``band`` elsewhere; see
     :mod:`nudge.world.distance_transform` for what stays exact)."""
-    from nudge.world.perception import carve_sign
+    from nudge.perception.depth import carve_sign
 
     dist, in_band, box = _distance(method, pts, origin, shape, voxel_size, band, region)
     ins = carve_sign(in_band, origin, voxel_size, frames, masks, box).T  # [3, M] inside voxels
@@ -342,7 +342,7 @@ class VoxelESDF:
         spheres (+``self_margin``) removed. ``stamp`` is the newest frame's capture time.
         ``margin`` (metres): subtracted within the band (module doc, step 4).
         """
-        from nudge.world.perception import DepthFilter, DepthFrame, frames_to_points
+        from nudge.perception.depth import DepthFilter, DepthFrame, frames_to_points
 
         if isinstance(frames, DepthFrame):
             frames = [frames]

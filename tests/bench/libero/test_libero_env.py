@@ -18,7 +18,7 @@ from nudge.bench.libero import obstacles as obst  # noqa: E402
 from nudge.bench.libero.camera import LABELS, DepthCamera  # noqa: E402
 from nudge.bench.libero.contact import contacts_in_data, contacts_now  # noqa: E402
 from nudge.bench.libero.robot import fk_errors  # noqa: E402
-from nudge.world import depth_to_points  # noqa: E402
+from nudge.perception import depth_to_points  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -61,9 +61,9 @@ class CameraView:
     camera: str
 
     def frame(self, stamp: float | None = None, q=None, T_world_frame: np.ndarray | None = None):
-        """A ``nudge.world.DepthFrame`` with the :data:`EXCLUDE` mask; ``T_world_frame``
+        """A ``nudge.perception.DepthFrame`` with the :data:`EXCLUDE` mask; ``T_world_frame``
         re-expresses the camera pose in another frame (e.g. ``inv(T_world_base)``)."""
-        from nudge.world import DepthFrame
+        from nudge.perception import DepthFrame
 
         T = self.T_world_camera if T_world_frame is None else T_world_frame @ self.T_world_camera
         return DepthFrame(torch.from_numpy(self.depth), self.intrinsics, torch.from_numpy(T), stamp=stamp,
@@ -124,7 +124,7 @@ class DepthCamera:
                  geom_label: np.ndarray | None = None, backend: str = "renderer") -> None:
         import mujoco
 
-        from nudge.world import PinholeIntrinsics
+        from nudge.perception import PinholeIntrinsics
 
         cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, str(camera))
         if cid < 0:

@@ -61,7 +61,7 @@ def fk_check(task, episodes=(0, 1, 2, 3, 4), steps: int = 40) -> dict[str, float
 def esdf_check(task, inits=range(5), seed: int = 0) -> dict[str, float]:
     """|ESDF - exact| at points 2-8 cm off each obstacle sphere (one-obstacle condition),
     split into the side the camera sees and the hidden side."""
-    from nudge.world import depth_to_points
+    from nudge.perception import depth_to_points
 
     errs = {"seen": [], "hidden": []}
     for i in inits:
@@ -103,7 +103,7 @@ def sphere_check(task, inits=range(3), seed: int = 0, band: float = 0.10) -> dic
     sphere, at every replan of the shipped policy's unguided rollouts with one obstacle:
     centres within ``band`` of the obstacle's surface, and nearer to it (by 2 cm) than to
     anything else the camera sees (there the map's value is the obstacle's)."""
-    from nudge.world import depth_to_points
+    from nudge.perception import depth_to_points
 
     from .policy import load_pretrained
     from .rollout import Unguided, run_episode

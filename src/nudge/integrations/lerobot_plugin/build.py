@@ -18,7 +18,8 @@ import yaml
 import nudge
 from nudge.decoders import EEFDelta, EEFPose, JointDelta, JointPose
 from nudge.decoders.normalize import Normalizer
-from nudge.world import Box, Capsule, Cylinder, EsdfClient, HalfSpace, LiveWorld, Sphere, Union
+from nudge.world import Box, Capsule, Cylinder, HalfSpace, Sphere, Union
+from nudge.world.service import EsdfClient, LiveWorld
 
 from ..lerobot import Attachment, attach, normalizer_from_lerobot
 

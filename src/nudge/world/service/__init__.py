@@ -1,6 +1,6 @@
 """The live ESDF service over ZMQ: depth frames in, ESDF snapshots out.
 
-Processes and sockets (single-part messages, see :mod:`nudge.world.wire`)::
+Processes and sockets (single-part messages, see :mod:`nudge.world.service.wire`)::
 
     camera process --PUSH-->  [frames address]  EsdfServer  --PUB-->  [snapshots address]
       DepthSender                               (nudge serve-esdf)     EsdfClient (SUB, CONFLATE)

@@ -49,7 +49,7 @@ import torch
 from nudge.world.base import EmptyWorld
 from nudge.world.service.snapshot import Snapshot, no_map, require_zmq
 from nudge.world.voxel import VoxelESDF
-from nudge.world.wire import max_snapshot_bytes, parse_snapshot
+from nudge.world.service.wire import max_snapshot_bytes, parse_snapshot
 
 __all__ = ["EsdfClient", "map_age"]
 

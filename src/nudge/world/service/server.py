@@ -33,10 +33,10 @@ from collections.abc import Sequence
 
 import torch
 
-from nudge.world.perception import DepthFilter, DepthFrame
+from nudge.perception.depth import DepthFilter, DepthFrame
 from nudge.world.service.snapshot import require_zmq
 from nudge.world.voxel import VoxelESDF, grid_shape
-from nudge.world.wire import (
+from nudge.world.service.wire import (
     DEFAULT_MAX_FRAME_BYTES,
     frame_key,
     frame_message,

@@ -2,7 +2,7 @@
 
 Use them to drive the ESDF pipeline (``VoxelESDF.from_depth``, ``nudge serve-esdf``)
 from a scene of analytic primitives before a real camera is connected, in examples and
-in tests of your own setup. Conventions are those of :mod:`nudge.world.perception`:
+in tests of your own setup. Conventions are those of :mod:`nudge.perception.depth`:
 OpenCV camera (x right, y down, z forward), depth = camera z in metres, 0 = no return.
 """
 
@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import torch
 
-from nudge.world.perception import PinholeIntrinsics, _check_T
+from nudge.perception.depth import PinholeIntrinsics, _check_T
 
 __all__ = ["look_at", "render_depth"]
 

@@ -33,7 +33,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from nudge.world.perception import DepthFrame, PinholeIntrinsics
+from nudge.perception.depth import DepthFrame, PinholeIntrinsics
 from nudge.world.voxel import DEFAULT_MAX_VOXELS, VoxelESDF
 
 __all__ = [
