@@ -69,3 +69,32 @@ def test_live_esdf_example(monkeypatch, capsys):
             if "chunks touch the box" in line}
     assert rows["unguided"] > 0 and rows["NUDGE,"] == 0
     assert "stale ESDF" in out and "equals the unguided chunk: True" in out
+
+
+def _run_example(name: str, monkeypatch, capsys) -> str:
+    monkeypatch.setattr(sys, "argv", [name])
+    with pytest.raises(SystemExit) as exc:
+        runpy.run_path(str(REPO / "examples" / name), run_name="__main__")
+    out = capsys.readouterr().out
+    assert exc.value.code == 0, out
+    return out
+
+
+def test_custom_primitive_example(monkeypatch, capsys):
+    out = _run_example("custom_primitive.py", monkeypatch, capsys)
+    assert "FAILED" not in out and out.rstrip().endswith("all checks passed")
+    assert out.count("[ok]") == 12
+    # The user's torus batches in a Union like a built-in: one K-stacked pass for both tori.
+    from nudge.world import Box, Union
+    from nudge.world.batched import Batch
+
+    Torus = runpy.run_path(str(REPO / "examples" / "custom_primitive.py"))["Torus"]
+    union = Union([Torus((0, 0, 0), 0.1, 0.02), Box((1, 0, 0), (0.1,) * 3), Torus((0, 1, 0), 0.1, 0.02)])
+    batches = {id(s): s for s, _, _ in union._entries if isinstance(s, Batch)}
+    assert [(b.kind.__name__, b.k) for b in batches.values()] == [("Torus", 2)]
+
+
+def test_custom_decoder_example(monkeypatch, capsys):
+    out = _run_example("custom_decoder.py", monkeypatch, capsys)
+    assert "FAILED" not in out and out.rstrip().endswith("all checks passed")
+    assert out.count("[ok]") == 5 and "ValueError: Forgetful must set native_dim" in out

@@ -4,9 +4,10 @@ Joint decoders live in :mod:`nudge.decoders.joint`, end-effector decoders (IK) i
 :mod:`nudge.decoders.eef`; all share :class:`nudge.decoders.base.ActionDecoder`.
 """
 
-from nudge.decoders.base import ActionDecoder, Decoder
+from nudge.decoders.base import ActionDecoder, Decoder, revcumsum
 from nudge.decoders.eef import EEFDelta, EEFPose
 from nudge.decoders.joint import JointDelta, JointPose
 from nudge.decoders.normalize import MODES, Normalizer
 
-__all__ = ["Decoder", "ActionDecoder", "JointPose", "JointDelta", "EEFPose", "EEFDelta", "Normalizer", "MODES"]
+__all__ = ["Decoder", "ActionDecoder", "JointPose", "JointDelta", "EEFPose", "EEFDelta", "Normalizer", "MODES",
+           "revcumsum"]
