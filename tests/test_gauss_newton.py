@@ -25,7 +25,7 @@ GN = nudge.GaussNewtonStep
 def test_step_is_the_polyak_length_capped_by_w(setup):
     _, cost, dec, A, q_t = setup
     for w in (1e-4, 10.0):
-        out, info = nudge.Guide(cost, dec, w=w, step=GN())(A, q_t, step=3, num_steps=10)
+        out, info = nudge.Guide(cost, dec, w=w, step_rule=GN())(A, q_t, step=3, num_steps=10)
         C, g = info.cost_before, info.grad
         assert bool((C > 0).sum() >= 2), "fixture must put chunks in contact"
         gg = g.flatten(1).pow(2).sum(-1)
@@ -40,7 +40,7 @@ def test_step_is_the_polyak_length_capped_by_w(setup):
 
 def test_gradient_and_step_against_finite_differences_float64(setup):
     _, cost, dec, A, q_t = setup
-    guide = nudge.Guide(cost, dec, w=10.0, step=GN())
+    guide = nudge.Guide(cost, dec, w=10.0, step_rule=GN())
     _, info = guide(A, q_t, step=2, num_steps=10)
     hit = info.cost_before > 0
     g = torch.Generator().manual_seed(3)
@@ -73,7 +73,7 @@ def test_one_violated_sphere_lands_on_the_margin_to_first_order():
         top = float(p[j, 2]) + r + 0.02 - depth
         world = Box(center=(float(p[j, 0]), float(p[j, 1]), top + 0.5), half_extents=(0.01, 0.01, 0.5))
         cost = nudge.CollisionCost(robot, world, d_safe=0.02)
-        out, info = nudge.Guide(cost, dec, w=1e6, step=GN())(q, q[:, 0], step=2, num_steps=10)
+        out, info = nudge.Guide(cost, dec, w=1e6, step_rule=GN())(q, q[:, 0], step=2, num_steps=10)
         assert float(info.cost_before.sqrt()) == pytest.approx(depth, rel=1e-6)
         clearance = cost.diagnostics(dec(out, q[:, 0])[0]).clearance[0, 0, j]
         errors.append(abs(float(clearance) - 0.02))
@@ -84,8 +84,8 @@ def test_one_violated_sphere_lands_on_the_margin_to_first_order():
 
 def test_iterations_on_the_last_step_converge_and_only_there(setup):
     _, cost, dec, A, q_t = setup
-    guide = nudge.Guide(cost, dec, w=100.0, step=GN(iters=5))
-    one = nudge.Guide(cost, dec, w=100.0, step=GN())
+    guide = nudge.Guide(cost, dec, w=100.0, step_rule=GN(iters=5))
+    one = nudge.Guide(cost, dec, w=100.0, step_rule=GN())
     out_mid, _ = guide(A, q_t, step=2, num_steps=10)
     assert torch.equal(out_mid, one(A, q_t, step=2, num_steps=10)[0]), "iters only act at k = 1"
     out, info = guide(A, q_t, step=1, num_steps=10)
@@ -99,23 +99,23 @@ def test_iterations_on_the_last_step_converge_and_only_there(setup):
 def test_trust_region_bounds_the_total_move(setup, iters):
     _, cost, dec, A, q_t = setup
     tr = 0.05
-    out, info = nudge.Guide(cost, dec, w=100.0, step=GN(trust_region=tr, iters=iters))(A, q_t, step=1, num_steps=10)
+    out, info = nudge.Guide(cost, dec, w=100.0, step_rule=GN(trust_region=tr, iters=iters))(A, q_t, step=1, num_steps=10)
     move = (out - A).flatten(1).abs().amax(-1)
     assert float(move.max()) <= tr * (1 + 1e-12)
-    free = nudge.Guide(cost, dec, w=100.0, step=GN(iters=iters))(A, q_t, step=1, num_steps=10)[0]
+    free = nudge.Guide(cost, dec, w=100.0, step_rule=GN(iters=iters))(A, q_t, step=1, num_steps=10)[0]
     assert float((free - A).flatten(1).abs().amax(-1).max()) > tr, "the bound must bind in this test"
 
 
 def test_weight_zero_empty_world_and_no_contact_are_the_identity(setup):
     robot, cost, dec, A, q_t = setup
-    out, info = nudge.Guide(cost, dec, w=0.0, step=GN(iters=3))(A, q_t, step=1, num_steps=10)
+    out, info = nudge.Guide(cost, dec, w=0.0, step_rule=GN(iters=3))(A, q_t, step=1, num_steps=10)
     assert out is A and info.reason == "weight 0"
-    out, info = nudge.Guide(nudge.CollisionCost(robot, Union([])), dec, w=10.0, step=GN())(A, q_t, 1, 10)
+    out, info = nudge.Guide(nudge.CollisionCost(robot, Union([])), dec, w=10.0, step_rule=GN())(A, q_t, 1, 10)
     assert out is A and info.reason == "empty world"
     far = nudge.CollisionCost(robot, Box(center=(5.0, 5.0, 5.0), half_extents=(0.1, 0.1, 0.1)))
-    out, info = nudge.Guide(far, dec, w=10.0, step=GN(iters=3))(A, q_t, 1, 10)
+    out, info = nudge.Guide(far, dec, w=10.0, step_rule=GN(iters=3))(A, q_t, 1, 10)
     assert torch.equal(out, A) and bool((info.step_size == 0).all())
-    out, info = nudge.Guide(cost, dec, rho=0.5, kappa=1.0, step=GN(), schedule=("last", 2))(A, q_t, 5, 10)
+    out, info = nudge.Guide(cost, dec, rho=0.5, kappa=1.0, step_rule=GN(), schedule=("last", 2))(A, q_t, 5, 10)
     assert out is A and not info.active
 
 
@@ -138,8 +138,8 @@ def test_weight_zero_reproduces_the_unguided_samplers_exactly(setup, sampler):
         return fn(denoiser, None, q_t, guide, 6, schedule=sched, noise=noise, **kw)
 
     bare = run(None)
-    assert torch.equal(run(nudge.Guide(cost, dec, w=0.0, step=GN(iters=2))), bare)
-    assert torch.equal(run(nudge.Guide(nudge.CollisionCost(robot, Union([])), dec, w=1.0, step=GN())), bare)
+    assert torch.equal(run(nudge.Guide(cost, dec, w=0.0, step_rule=GN(iters=2))), bare)
+    assert torch.equal(run(nudge.Guide(nudge.CollisionCost(robot, Union([])), dec, w=1.0, step_rule=GN())), bare)
 
 
 @pytest.mark.parametrize("kind", ["joint_pose", "joint_delta", "eef_delta"])
@@ -168,7 +168,7 @@ def test_it_lowers_the_cost_through_every_sampler_and_decoder(kind, sampler):
 
     sched = DiffusionSchedule.from_betas(100, clip_sample=False)
     noise = torch.randn(target.shape, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
-    guide = nudge.Guide(cost, dec, w=1e3, step=GN(gain=1.5, iters=2))
+    guide = nudge.Guide(cost, dec, w=1e3, step_rule=GN(gain=1.5, iters=2))
 
     def run(g):
         if sampler == "flow":
@@ -183,7 +183,7 @@ def test_it_lowers_the_cost_through_every_sampler_and_decoder(kind, sampler):
 
 def test_no_host_syncs_beyond_the_boundary_check(setup):
     _, cost, dec, A, q_t = setup
-    guide = nudge.Guide(cost, dec, w=10.0, step=GN(trust_region=0.3, iters=3))
+    guide = nudge.Guide(cost, dec, w=10.0, step_rule=GN(trust_region=0.3, iters=3))
     with torch.inference_mode():
         guide(A, q_t, 1, 10)  # warm the constant caches
         with CountSyncs() as c:
