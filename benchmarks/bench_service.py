@@ -45,7 +45,9 @@ import torch
 
 from nudge.bench.kit.report import machine_info, markdown_table
 from nudge.bench.kit.speed import GRIDS, bench_args, camera_frame, time_call, write_results
-from nudge.world import DepthFrame, DepthSender, EsdfClient, LiveWorld, PinholeIntrinsics, VoxelESDF
+from nudge.perception import DepthFrame, PinholeIntrinsics
+from nudge.world import VoxelESDF
+from nudge.world.service import DepthSender, EsdfClient, LiveWorld
 
 GRID = "1.6 x 1.6 x 1.2 m"
 FPS = 30.0
@@ -66,7 +68,7 @@ def publish_maps(addr: str, n: int, hz: float, seconds: float, stop=None) -> Non
     """Publish ``n^3`` maps at ``hz`` for ``seconds`` (or until ``stop``, a ``threading.Event``, is set)."""
     import zmq
 
-    from nudge.world.wire import snapshot_buffer
+    from nudge.world.service.wire import snapshot_buffer
 
     if stop is None:  # its own process: one torch thread, like the server
         torch.set_num_threads(1)
@@ -180,7 +182,7 @@ def burst(name: str, messages, frame, frames_addr: str, client, pid: int, push) 
     """Send ``messages`` (a burst) and then one valid frame; its map's latency, server memory."""
     import zmq
 
-    from nudge.world.wire import frame_message
+    from nudge.world.service.wire import frame_message
 
     base = vm_peak_mb(pid)
     t0 = time.perf_counter()
@@ -205,7 +207,7 @@ def bursts(quick: bool, frames_addr: str, snaps_addr: str, server) -> list[dict]
     """The bursts into the running server (``--max-cameras`` 16); ``cam0`` is a live camera."""
     import zmq
 
-    from nudge.world.wire import frame_message
+    from nudge.world.service.wire import frame_message
 
     frame = camera_frame()
     K, T, depth = frame.intrinsics, frame.T_world_camera, frame.depth

@@ -13,7 +13,8 @@ import pytest
 import torch
 from test_voxel_raycast import BOXES, INTR, look_at, ray_cast
 
-from nudge.world import DepthFrame, IncrementalESDF, VoxelESDF
+from nudge.perception import DepthFrame
+from nudge.world import IncrementalESDF, VoxelESDF
 
 ORIGIN, EXTENT = (-0.2, -0.6, -0.1), (1.4, 1.2, 0.8)
 T0 = torch.from_numpy(look_at((1.5, 0.0, 0.8), (0.5, 0.0, 0.2)))

@@ -12,7 +12,8 @@ import torch
 from test_voxel_raycast import BOXES, INTR, look_at, ray_cast
 
 from nudge.cli import serve_esdf
-from nudge.world import DepthFrame, VoxelESDF
+from nudge.perception import DepthFrame
+from nudge.world import VoxelESDF
 
 zmq = pytest.importorskip("zmq")
 from nudge.world.service import EsdfServer  # noqa: E402

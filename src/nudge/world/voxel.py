@@ -180,10 +180,10 @@ def _distance(method: str, points, origin, shape, voxel_size, band, region=None)
 def signed_from_frames(frames, pts, masks, origin: torch.Tensor, shape, voxel_size: float, band: float,
                        method: str, margin: float, region=None) -> torch.Tensor:
     """Steps 2-4 of the module doc for the points ``pts [N, 3]`` of ``frames`` (their
-    ``masks`` from :func:`~nudge.world.perception.frames_to_points`): the signed grid
+    ``masks`` from :func:`~nudge.perception.depth.frames_to_points`): the signed grid
     ``[nx, ny, nz]`` float32, computed within ``region`` only (``band`` elsewhere; see
     :mod:`nudge.world.distance_transform` for what stays exact)."""
-    from nudge.world.perception import carve_sign
+    from nudge.perception.depth import carve_sign
 
     dist, in_band, box = _distance(method, pts, origin, shape, voxel_size, band, region)
     ins = carve_sign(in_band, origin, voxel_size, frames, masks, box).T  # [3, M] inside voxels
@@ -360,14 +360,14 @@ class VoxelESDF:
                    depth_filter=None, robot=None, q=None, T_world_base=None, self_margin: float = 0.02,
                    stride: int | str = "auto", max_voxels: int = DEFAULT_MAX_VOXELS, method: str = "auto",
                    device: torch.device | str | None = None, margin: float = 0.0) -> VoxelESDF:
-        """ESDF of one or several :class:`~nudge.world.perception.DepthFrame` (module doc).
+        """ESDF of one or several :class:`~nudge.perception.depth.DepthFrame` (module doc).
 
-        Depth is filtered (``depth_filter``, a :class:`~nudge.world.perception.DepthFilter`),
+        Depth is filtered (``depth_filter``, a :class:`~nudge.perception.depth.DepthFilter`),
         masked pixels dropped, and with ``robot`` and ``q`` points inside the robot's
         spheres (+``self_margin``) removed. ``stamp`` is the newest frame's capture time.
         ``margin`` (metres): subtracted within the band (module doc, step 4).
         """
-        from nudge.world.perception import DepthFilter, DepthFrame, frames_to_points
+        from nudge.perception.depth import DepthFilter, DepthFrame, frames_to_points
 
         if isinstance(frames, DepthFrame):
             frames = [frames]

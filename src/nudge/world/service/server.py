@@ -3,7 +3,7 @@
     camera process --PUSH-->  [frames address]  EsdfServer  --PUB-->  [snapshots address]
       DepthSender                               (nudge serve-esdf)
 
-Messages are single-part (:mod:`nudge.world.wire`). ``DepthSender.send`` never blocks
+Messages are single-part (:mod:`nudge.world.service.wire`). ``DepthSender.send`` never blocks
 (a full queue drops the frame). ``EsdfServer`` keeps the newest frame per camera
 (frames older than ``max_age`` s behind the newest are dropped, so removed obstacles
 disappear with the next frame), rebuilds the ESDF from them (several cameras -> one
@@ -35,11 +35,11 @@ from collections.abc import Sequence
 
 import torch
 
+from nudge.perception.depth import DepthFilter, DepthFrame
 from nudge.world.cameras import CameraSlots, check_stamp
-from nudge.world.perception import DepthFilter, DepthFrame
 from nudge.world.service.snapshot import require_zmq
 from nudge.world.voxel import VoxelESDF, grid_shape
-from nudge.world.wire import (
+from nudge.world.service.wire import (
     DEFAULT_MAX_FRAME_BYTES,
     frame_key,
     frame_message,

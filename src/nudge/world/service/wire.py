@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from nudge._checks import check_data
-from nudge.world.perception import DepthFrame, PinholeIntrinsics
+from nudge.perception.depth import DepthFrame, PinholeIntrinsics
 from nudge.world.voxel import DEFAULT_MAX_VOXELS, VoxelESDF
 
 __all__ = [
