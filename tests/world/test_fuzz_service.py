@@ -158,7 +158,8 @@ def test_fuzzed_inf_depths_are_no_return_in_every_builder():
     """+inf pixels (no return) in any share, beside NaN and zeros, at any stride and depth
     scale: never refused as millimetres, the same map as with NaN there, in the batch
     builder, the incremental one and the server."""
-    from nudge.world import DepthFilter, IncrementalESDF
+    from nudge.perception import DepthFilter
+    from nudge.world import IncrementalESDF
 
     rng = np.random.default_rng(1306)
     grid = dict(origin=(-0.2, -0.6, -0.1), extent=(1.4, 1.2, 0.8), voxel_size=0.04)
