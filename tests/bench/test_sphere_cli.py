@@ -45,6 +45,6 @@ def test_quick_benchmark_writes_everything_and_reproduces(tmp_path, capsys):
 def test_demo_prints_a_table_and_writes_figures(tmp_path, capsys):
     assert main(["demo", "--episodes", "4", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "| Vanilla |" in out and "| NUDGE rho=0.15 |" in out
+    assert "| Vanilla |" in out and "| NUDGE rho=0.3 |" in out
     assert (tmp_path / "demo_paths.png").stat().st_size > 10_000
     assert (tmp_path / "demo_denoising.png").stat().st_size > 10_000

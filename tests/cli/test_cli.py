@@ -23,7 +23,7 @@ def _parsers(parser: argparse.ArgumentParser, prog: str = "nudge"):
 
 def test_every_option_has_help_and_no_markup():
     seen = set()
-    for prog, parser in _parsers(build_parser()):
+    for prog, parser in _parsers(build_parser(load_all=True)):
         seen.add(prog)
         texts = [parser.description or "", parser.format_help()]
         for action in parser._actions:

@@ -12,7 +12,9 @@ Install with ``pip install "nudge-robotics[benchmarks]"`` (pybullet).
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 
 import torch
 
@@ -23,6 +25,37 @@ __all__ = ["BoxContactChecker", "CONTACT_TOL"]
 CONTACT_TOL = 1e-5
 
 _ARM_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
+
+
+@contextlib.contextmanager
+def _quiet_c_output():
+    """Send what C code prints to fds 1 and 2 to /dev/null for the block.
+
+    pybullet prints "pybullet build time: ..." to stderr when imported and "argv[0]=" to
+    stdout when it connects, from C (Python's ``sys.stdout`` never sees it); the C stdio
+    buffers are flushed before the fds come back, so nothing leaks out later.
+    """
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+    except (ImportError, OSError, TypeError):  # no C library to flush (Windows): quieten fds only
+        libc = None
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    saved = [os.dup(fd) for fd in (1, 2)]
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        yield
+    finally:
+        if libc is not None:
+            libc.fflush(None)
+        for fd, old in zip((1, 2), saved):
+            os.dup2(old, fd)
+            os.close(old)
+        os.close(null)
 
 
 def _pybullet():
@@ -43,9 +76,10 @@ class BoxContactChecker:
     """
 
     def __init__(self, finger_width: float = 0.04) -> None:
-        p, pd, bc = _pybullet()
+        with _quiet_c_output():  # pybullet's banner at import and "argv[0]=" at connect
+            p, pd, bc = _pybullet()
+            self.client = bc.BulletClient(connection_mode=p.DIRECT)
         self._p = p
-        self.client = bc.BulletClient(connection_mode=p.DIRECT)
         path = os.path.join(pd.getDataPath(), "franka_panda", "panda.urdf")
         self.robot = self.client.loadURDF(path, useFixedBase=True, )
         names = {self.client.getJointInfo(self.robot, j)[1].decode(): j for j in range(self.client.getNumJoints(self.robot))}

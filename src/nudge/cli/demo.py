@@ -1,36 +1,32 @@
-"""``nudge demo [sphere|libero]``: the shipped policies with NUDGE, in seconds.
+"""``nudge demo [sphere|libero] [flags]``: the shipped policies with NUDGE, each demo with its own flags.
 
-``nudge demo`` (or ``nudge demo sphere``) runs the sphere-manifold policy unguided and
-with NUDGE (:mod:`nudge.bench.sphere.demo`); ``nudge demo libero`` runs one guided
+``nudge demo`` is ``nudge demo sphere``: the sphere-manifold policy unguided and with
+NUDGE (:mod:`nudge.bench.sphere.demo`, seconds); ``nudge demo libero`` runs one guided
 LIBERO-Object episode with an obstacle and writes a GIF (:mod:`nudge.bench.libero.demo`,
-needs the ``libero`` extra).
+needs the ``libero`` extra). Each demo's arguments are defined in its task's torch-free
+``cli.py``; a flag of the other demo is an error, not silently ignored.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from nudge.bench.sphere import demo as sphere_demo
+from nudge.bench.libero.cli import DEMO as LIBERO_DEMO
+from nudge.bench.sphere.cli import DEMO as SPHERE_DEMO
 
-__all__ = ["DESCRIPTION", "DURATION", "add_arguments", "run"]
+from ._command import add_commands
 
-DURATION = sphere_demo.DURATION
-DESCRIPTION = (f"{sphere_demo.DESCRIPTION} `nudge demo libero`: one NUDGE-guided LIBERO-Object episode with an "
-               f"obstacle, written as a GIF (needs the libero extra; under a minute).")
+__all__ = ["COMMANDS", "DEFAULT", "add_arguments", "run"]
+
+COMMANDS = (SPHERE_DEMO, LIBERO_DEMO)
+DEFAULT = "sphere"  # `nudge demo [flags]` runs `nudge demo sphere [flags]`
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from nudge.bench.libero import demo as libero_demo
-
-    p.add_argument("scene", nargs="?", default="sphere", choices=("sphere", "libero"),
-                   help="sphere (default): the sphere-manifold table and figures; libero: one LIBERO episode as a GIF")
-    sphere_demo.add_arguments(p)
-    libero_demo.add_arguments(p)
+    """One sub-command per demo (:data:`COMMANDS`)."""
+    add_commands(p, COMMANDS, dest="scene", metavar="demo")
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.scene == "libero":
-        from nudge.bench.libero import demo as libero_demo
-
-        return libero_demo.run(args)
-    return sphere_demo.run(args)
+    """Never called: each demo's own ``run`` is the parsed ``func``."""
+    return args.func(args)

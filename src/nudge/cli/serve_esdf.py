@@ -1,6 +1,8 @@
 """``nudge serve-esdf``: fuse depth frames received over ZMQ into ESDF snapshots.
 
-Runs an :class:`~nudge.world.service.EsdfServer` until interrupted. :func:`run` checks
+Runs an :class:`~nudge.world.service.EsdfServer` until interrupted. Both sockets bind
+``tcp://*`` by default, every network interface of the host (give ``tcp://127.0.0.1:PORT``
+for local senders only). :func:`run` checks
 every argument first and raises ``ValueError`` with one line naming the flag and what
 to give instead (the CLI prints it with this command's usage); nothing binds a socket
 before the arguments are known to be good.
@@ -21,35 +23,36 @@ _ADDRESS = re.compile(r"^(tcp://(?P<host>[^:/]+|\[[0-9a-fA-F:.]+\]):(?P<port>[^:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags of ``nudge serve-esdf``."""
     parser.add_argument("--frames", default="tcp://*:5555",
-                        help="ZMQ address to bind for depth frames (PULL), e.g. tcp://*:5555")
+                        help="ZMQ address to bind for depth frames (PULL) (default tcp://*:5555: port 5555 on every interface; "
+                             "tcp://127.0.0.1:5555 for this host only, ipc://PATH, inproc://NAME)")
     parser.add_argument("--snapshots", default="tcp://*:5556",
-                        help="ZMQ address to bind for ESDF snapshots (PUB), e.g. tcp://*:5556")
+                        help="ZMQ address to bind for ESDF snapshots (PUB) (default tcp://*:5556: port 5556 on every interface)")
     parser.add_argument("--origin", type=float, nargs=3, default=(-0.3, -0.8, -0.1), metavar=("X", "Y", "Z"),
-                        help="grid minimum corner in the world frame (m)")
+                        help="grid minimum corner in the world frame, m (default -0.3 -0.8 -0.1)")
     parser.add_argument("--extent", type=float, nargs=3, default=(1.6, 1.6, 1.2), metavar=("EX", "EY", "EZ"),
-                        help="grid size (m), rounded up to whole voxels")
-    parser.add_argument("--voxel-size", type=float, default=0.02, help="voxel edge (m)")
+                        help="grid size, m, rounded up to whole voxels (default 1.6 1.6 1.2)")
+    parser.add_argument("--voxel-size", type=float, default=0.02, help="voxel edge, m (default 0.02)")
     parser.add_argument("--band", type=float, default=0.10,
-                        help="truncation band (m): distances beyond it read as the band")
+                        help="truncation band, m: distances beyond it read as the band (default 0.10)")
     parser.add_argument("--max-age", type=float, default=0.5,
-                        help="drop frames older than this behind the newest frame (s); the client's max_age_s "
-                             "default is the same")
+                        help="drop frames older than this behind the newest frame, s (default 0.5, the client's "
+                             "max_age_s default too)")
     parser.add_argument("--max-cameras", type=int, default=16,
-                        help="fuse at most this many camera ids; frames of more are dropped and counted")
+                        help="fuse at most this many camera ids; frames of more are dropped and counted (default 16)")
     parser.add_argument("--max-message-mb", type=float, default=32.0,
-                        help="drop frame messages larger than this (MiB) before they are buffered")
+                        help="drop frame messages larger than this, MiB, before they are buffered (default 32)")
     parser.add_argument("--max-queued", type=int, default=8,
-                        help="frame messages queued per sender connection; older ones wait at the sender")
+                        help="frame messages queued per sender connection; older ones wait at the sender (default 8)")
     parser.add_argument("--max-future", type=float, default=0.1,
-                        help="reject frames stamped further ahead of this host's clock (s)")
-    parser.add_argument("--min-depth", type=float, default=0.1, help="nearest valid depth (m); nearer pixels are dropped")
-    parser.add_argument("--max-depth", type=float, default=3.0, help="farthest valid depth (m); farther pixels are dropped")
-    parser.add_argument("--depth-scale", type=float, default=1.0, help="metres per depth unit (0.001 for mm)")
+                        help="reject frames stamped further ahead of this host's clock, s (default 0.1)")
+    parser.add_argument("--min-depth", type=float, default=0.1, help="nearest valid depth, m; nearer pixels are dropped (default 0.1)")
+    parser.add_argument("--max-depth", type=float, default=3.0, help="farthest valid depth, m; farther pixels are dropped (default 3.0)")
+    parser.add_argument("--depth-scale", type=float, default=1.0, help="metres per depth unit (default 1.0; 0.001 for mm)")
     parser.add_argument("--nonfinite", choices=("drop", "raise"), default="drop",
-                        help="NaN/inf depth pixels: drop as no return, or reject the frame")
+                        help="NaN/inf depth pixels: drop as no return (default), or reject the frame")
     parser.add_argument("--robot", default=None,
-                        help="robot for the self-filter, a built-in name or a URDF path (frames carry q)")
-    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads of the server")
+                        help="robot for the self-filter, a built-in name or a URDF path (frames carry q; default: none)")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads of the server (default 1)")
 
 
 def _check_number(flag: str, value: float, low: float, strict: bool = True, unit: str = "") -> None:

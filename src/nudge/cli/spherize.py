@@ -34,7 +34,7 @@ from nudge.robot.spherize import (FitConfig, SphereFitReport, fit_spheres, load_
                                   summarize_reports)
 
 __all__ = [
-    "DESCRIPTION", "add_arguments", "run", "main", "parse_transform", "resolve_mesh_path",
+    "DESCRIPTION", "add_arguments", "run", "main", "parse_transform", "read_mesh", "resolve_mesh_path",
     "urdf_collision_meshes", "format_reports",
 ]
 
@@ -58,6 +58,18 @@ def parse_transform(values: Sequence[float] | None) -> np.ndarray | None:
             raise ValueError(f"--transform: last row of a 4x4 must be 0 0 0 1, got {T[3].tolist()}")
         return T
     raise ValueError(f"--transform takes 6 numbers (x y z roll pitch yaw) or 16 (4x4 row-major), got {len(v)}")
+
+
+def read_mesh(path: str | Path, transform: np.ndarray | None = None) -> trimesh.Trimesh:
+    """:func:`~nudge.robot.spherize.load_mesh`, with a file trimesh cannot read (``README.md``)
+    a one-line ``ValueError`` naming the file and the formats it reads, not a traceback."""
+    try:
+        return load_mesh(path, transform)
+    except (FileNotFoundError, ValueError):
+        raise
+    except Exception as exc:  # trimesh: NotImplementedError for an unknown type, parser errors for a bad file
+        formats = ", ".join(sorted(trimesh.available_formats()))
+        raise ValueError(f"cannot read {path}: {exc}; formats trimesh reads: {formats}") from None
 
 
 def resolve_mesh_path(filename: str, urdf_dir: str | Path) -> Path:
@@ -104,7 +116,7 @@ def urdf_collision_meshes(urdf: str | Path, links: Sequence[str] | None = None) 
         for col in robot.link_map[name].collisions:
             g = col.geometry
             if g.mesh is not None:
-                m = load_mesh(resolve_mesh_path(g.mesh.filename, urdf.parent))
+                m = read_mesh(resolve_mesh_path(g.mesh.filename, urdf.parent))
                 if g.mesh.scale is not None:
                     m.apply_scale(np.broadcast_to(np.asarray(g.mesh.scale, dtype=float), (3,)))
             elif g.box is not None:
@@ -187,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
         meshes = urdf_collision_meshes(args.urdf, links)
     else:
         name = args.link or Path(args.mesh).stem
-        meshes = {name: load_mesh(args.mesh, parse_transform(args.transform))}
+        meshes = {name: read_mesh(args.mesh, parse_transform(args.transform))}
     spheres: list[CollisionSphere] = []
     reports: list[SphereFitReport] = []
     for name in tqdm(list(meshes), desc="spherize", unit="link", file=sys.stderr):

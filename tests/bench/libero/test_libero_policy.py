@@ -237,10 +237,11 @@ def test_acceptance_reads_the_bars_off_a_summary():
 def test_bad_arguments_are_one_line_errors():
     import argparse
 
-    from nudge.bench.libero.run import add_arguments, check_arguments
+    from nudge.bench.libero.cli import Bench
+    from nudge.bench.libero.run import check_arguments
 
     p = argparse.ArgumentParser()
-    add_arguments(p)
+    Bench.add_arguments(p)
     for argv, match in ((["--tasks", "12"], "--tasks"), (["--conditions", "two"], "--conditions"),
                         (["--methods", "magic"], "--methods"),
                         (["--calib-rhos", "1.5"], "--calib-rhos"), (["--verifier-margin", "-1"], "--verifier-margin"), (["--calib-inits", "3"], "test init"),

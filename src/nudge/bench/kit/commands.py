@@ -1,20 +1,27 @@
-"""How a benchmark task exposes its ``nudge bench`` sub-commands.
+"""How a benchmark task exposes its ``nudge bench`` sub-commands, and the argument checks they share.
 
 Each task has a torch-free module ``nudge.bench.<task>.cli`` with ``COMMANDS``, a tuple of
 :class:`Command`. The ``nudge`` command lists them without importing them (so ``nudge
 --help`` and ``nudge bench --help`` never import torch); only the command that runs, or
 whose ``--help`` is asked for, imports its ``module``, which provides
 ``add_arguments(parser)`` (argparse only, no heavy imports) and ``run(args) -> int``
-(imports what it needs). ``run`` raises ``ValueError`` / ``FileNotFoundError`` with a
-one-line message for bad arguments, printed under the command's usage.
+(imports what it needs). ``module`` names a module (``"nudge.cli.robots"``) or an object
+in one (``"nudge.bench.sphere.cli:Bench"``, a class with those two static methods), so one
+torch-free ``cli.py`` can hold all of a task's argument definitions. ``run`` raises
+``ValueError`` / ``FileNotFoundError`` with a one-line message for bad arguments, printed
+under the command's usage; the checks below raise such messages, naming the flag.
 """
 
 from __future__ import annotations
 
 import importlib
+import math
+import os
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
-__all__ = ["Command"]
+__all__ = ["Command", "check_count", "check_fraction", "check_writable"]
 
 
 @dataclass(frozen=True)
@@ -24,7 +31,8 @@ class Command:
     Attributes:
         name: the word after ``nudge bench`` (``"libero"``, ``"libero-check"``).
         help: one line for the command list.
-        module: dotted path of the module with ``add_arguments`` and ``run``.
+        module: dotted path of the module with ``add_arguments`` and ``run``, or
+            ``"module:attribute"`` for an object in that module that has them.
         description: the command's own ``--help`` text (default: ``help``).
     """
 
@@ -38,5 +46,48 @@ class Command:
             raise ValueError(f"a command name is one word, got {self.name!r}")
 
     def load(self):
-        """The command's module (imported now)."""
-        return importlib.import_module(self.module)
+        """The object with ``add_arguments`` and ``run`` (its module imported now)."""
+        module, _, attribute = self.module.partition(":")
+        loaded = importlib.import_module(module)
+        return getattr(loaded, attribute) if attribute else loaded
+
+
+def check_count(flag: str, value, minimum=1, maximum=None) -> None:
+    """Raise ``ValueError`` naming ``flag`` unless ``minimum <= value`` (``<= maximum``) and finite.
+
+    A bound on counts keeps a huge value (``--episodes 10**20``) a one-line error instead
+    of an overflow deep inside torch.
+    """
+    ok = math.isfinite(value) and value >= minimum and (maximum is None or value <= maximum)
+    if not ok:
+        bound = f">= {minimum:g}" if maximum is None else f"in {minimum:g}..{maximum:g}"
+        raise ValueError(f"{flag} must be {bound}, got {value!r}")
+
+
+def check_fraction(flag: str, value: float) -> None:
+    """Raise ``ValueError`` naming ``flag`` unless ``0 <= value <= 1``."""
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise ValueError(f"{flag} must be in [0, 1], got {value!r}")
+
+
+def check_writable(flag: str, path, folder: bool = True) -> Path:
+    """Make sure ``path`` can be written before a long run starts; returns it as a ``Path``.
+
+    ``folder=True``: ``path`` is an output folder, made now if missing (as the run would);
+    ``folder=False``: ``path`` is an output file, whose folder is made and checked. Raises
+    ``ValueError`` naming ``flag`` and the reason (``/proc/nope``: "cannot write to ...").
+    """
+    path = Path(path)
+    where = path if folder else path.parent
+    if folder and path.exists() and not path.is_dir():
+        raise ValueError(f"{flag} {path}: is a file, not a folder")
+    if not folder and path.is_dir():
+        raise ValueError(f"{flag} {path}: is a folder; give a file name")
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=where, prefix=".write-check-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"{flag} {path}: cannot write to {where} ({exc.strerror or exc})") from None
+    return path

@@ -1,7 +1,9 @@
 """Measurements behind docs/libero.md: where the step time goes, FK and ESDF against the
 simulator, and the pictures of the conditions.
 
-    python -m nudge.bench.libero.check [--task 0] [--figures docs/images]
+    nudge bench libero-check [--task 0] [--figures docs/images]
+
+(arguments: :class:`nudge.bench.libero.cli.Check`)
 """
 
 from __future__ import annotations
@@ -188,11 +190,8 @@ def figures(task, out_dir: str, init: int = 0, seed: int = 0) -> list[str]:
     return paths
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--task", default="0")
-    ap.add_argument("--figures", default=None, help="folder for the PNGs (none if omitted)")
-    args = ap.parse_args(argv)
+def run(args: argparse.Namespace) -> int:
+    """``nudge bench libero-check``: ``args.task`` (index or name), ``args.figures`` (folder or None)."""
     from .env import LiberoTask
 
     t0 = time.perf_counter()
@@ -208,9 +207,6 @@ def main(argv=None) -> None:
     for k, v in sphere_check(task).items():
         print(f"spheres along rollouts  {k}: {v:.1f}")
     if args.figures:
-        print("figures:", figures(task, args.figures))
+        print("figures:", figures(task, str(args.figures)))
     task.close()
-
-
-if __name__ == "__main__":
-    main()
+    return 0

@@ -25,10 +25,17 @@ DEMO_KAPPA = 0.004905
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", type=int, default=0, help="LIBERO-Object task 0-9 (libero demo; default 0)")
-    p.add_argument("--init", type=int, default=0, help="init state 0-49 (libero demo; default 0)")
-    p.add_argument("--condition", default="one", help="none, one, three or moving (libero demo; default one)")
-    p.add_argument("--unguided", action="store_true", help="also run the policy alone (libero demo)")
+    """The flags of ``nudge demo libero`` (argparse only: this module imports torch and LIBERO in :func:`run`)."""
+    p.add_argument("--task", type=int, default=0, help="LIBERO-Object task 0-9 (default 0)")
+    p.add_argument("--init", type=int, default=0,
+                   help="init state 0-49 (default 0; 0-9 are the benchmark's test episodes, 10-49 its training "
+                        "and calibration ones)")
+    p.add_argument("--condition", default="one", help="none, one, three or moving (default one)")
+    p.add_argument("--rho", type=float, default=0.85, help="NUDGE's normalized weight, in [0, 1) (default 0.85, "
+                                                           "the paper's and the benchmark's)")
+    p.add_argument("--out", type=Path, default=Path("out/demo"),
+                   help="folder for the GIF, checked for writing before the demo runs (default out/demo)")
+    p.add_argument("--unguided", action="store_true", help="also run the policy alone on the same episode")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,6 +49,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--init must be 0..49, got {args.init}")
     if args.condition not in CONDITIONS:
         raise ValueError(f"--condition must be one of {', '.join(CONDITIONS)}, got {args.condition!r}")
+    if not 0.0 <= args.rho < 1.0:
+        raise ValueError(f"--rho must be in [0, 1), got {args.rho}")
+    from nudge.bench.kit.commands import check_writable
+
+    check_writable("--out", args.out)
     require_libero()
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
@@ -52,12 +64,11 @@ def run(args: argparse.Namespace) -> int:
     from .video import record_episode, write_gif
 
     torch.set_num_threads(1)
-    rho = 0.85 if args.rho is None else float(args.rho)
+    rho = float(args.rho)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     task, policy = LiberoTask(args.task), load_pretrained()
-    print(f"task {args.task} ({TASKS[args.task]}), init state {args.init}, {args.condition} obstacle(s); "
+    print(f"task {args.task} ({TASKS[args.task]}), init state {args.init}, condition {args.condition!r}; "
           f"built in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     planners = [Nudge(policy, rho, DEMO_KAPPA, action_scale=FITTED_SCALE, robot=task.robot)]
     if args.unguided:

@@ -36,7 +36,7 @@ the last step's EEF displacement (or the joint velocity) at the chunk's start.
 
 Run everything (collection, fits, chunk errors, figure) with::
 
-    python -m nudge.bench.libero.fidelity --out data/libero_fidelity --figure docs/images/libero_fidelity.png \\
+    nudge bench libero-fidelity --out data/libero_fidelity --figure docs/images/libero_fidelity.png \\
         --demos data/libero_demos
 """
 
@@ -515,18 +515,8 @@ def run_study(tasks=(0, 2, 7), random_inits=(10, 11, 12), expert_inits=(10, 11),
     return res
 
 
-def main(argv=None) -> int:
-    import argparse
-
-    ap = argparse.ArgumentParser(description="The OSC controller's response and the EEF decoder's fidelity.")
-    ap.add_argument("--out", type=Path, default=Path("data/libero_fidelity"))
-    ap.add_argument("--figure", type=Path, default=None)
-    ap.add_argument("--tasks", default="0,2,7")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--demos", type=Path, default=None,
-                    help="also compare chunks over these demos (nudge bench libero-demos --out ...)")
-    ap.add_argument("--demos-per-task", type=int, default=None)
-    args = ap.parse_args(argv)
+def run(args) -> int:
+    """``nudge bench libero-fidelity`` (arguments: :class:`nudge.bench.libero.cli.Fidelity`)."""
     import warnings
 
     warnings.filterwarnings("ignore")
@@ -536,7 +526,3 @@ def main(argv=None) -> int:
     keys = ("fit", "rot_gain", "test", "chunks_all", "chunks_free", "chunks_demos")
     print(json.dumps({k: res[k] for k in keys if k in res}, indent=1))
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -42,7 +42,7 @@ import numpy as np
 from ..report import machine_info, markdown_table
 from .policy import FITTED_SCALE, NOMINAL_SCALE
 
-__all__ = ["add_arguments", "check_arguments", "run", "summarize", "QUICK_NOTE"]
+__all__ = ["check_arguments", "run", "summarize", "QUICK_NOTE"]
 
 METHODS = {
     "unguided": "the policy alone",
@@ -74,39 +74,6 @@ def _ints(text: str) -> list[int]:
         elif part:
             out.append(int(part))
     return out
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, default=Path("out/libero"), help="output folder (default out/libero)")
-    p.add_argument("--policy", type=Path, default=None, help="checkpoint (default: the shipped one)")
-    p.add_argument("--tasks", default="0-9", help="task indices, e.g. 0-9 or 0,3 (default 0-9)")
-    p.add_argument("--inits", default="0-9", help="test init states (default 0-9, the paper's 100 episodes per cell; "
-                                                   "0-4 gives 50)")
-    p.add_argument("--conditions", default="none,one,three,moving",
-                   help="obstacle conditions (default none,one,three,moving)")
-    p.add_argument("--methods", default="default",
-                   help=f"comma-separated methods ({', '.join(METHODS)}) run in every condition, or 'default' "
-                        f"(each condition's own set)")
-    p.add_argument("--calib-rhos", default="0.5,0.7,0.85",
-                   help="rho values tried on calibration episodes for nudge-cal (default 0.5,0.7,0.85)")
-    p.add_argument("--verifier-margin", type=float, default=0.02,
-                   help="the RAIL-style check's sphere clearance in m (default 0.02: the EEF decoder's p95 "
-                        "error over 5 executed steps is about 1.4 cm)")
-    p.add_argument("--rho", type=float, default=0.85, help="NUDGE's normalized weight (default 0.85, the paper's)")
-    p.add_argument("--d-safe", type=float, default=0.02,
-                   help="the cost's margin in m (default 0.02, chosen on calibration episodes among 0.01 / 0.02 / 0.03)")
-    p.add_argument("--kappa", type=float, default=None, help="skip calibration and use this kappa")
-    p.add_argument("--calib-inits", default="10,11", help="non-test init states for kappa and rho (default 10,11)")
-    p.add_argument("--action-scale", default="fitted",
-                   help="the decoder's m and rad per unit action: 'fitted' (the controller's measured gain, default), "
-                        "'nominal' (0.05 x3, 0.5 x3) or six comma-separated numbers")
-    p.add_argument("--seed", type=int, default=0, help="obstacle-draw seed (default 0)")
-    p.add_argument("--noise-seed", type=int, default=0, help="sampler-noise seed (default 0)")
-    p.add_argument("--max-steps", type=int, default=280, help="control steps per episode (default 280, LIBERO's)")
-    p.add_argument("--exec-steps", type=int, default=5, help="actions executed per chunk of 10 (default 5)")
-    p.add_argument("--workers", type=int, default=1, help="processes, each running whole tasks (default 1)")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads per process (default 1)")
-    p.add_argument("--quick", action="store_true", help=QUICK_NOTE)
 
 
 def check_arguments(args: argparse.Namespace) -> None:
@@ -423,8 +390,10 @@ def tables(summary: dict) -> str:
 
 
 def _command(args: argparse.Namespace) -> str:
+    from .cli import Bench
+
     p = argparse.ArgumentParser()
-    add_arguments(p)
+    Bench.add_arguments(p)
     default = p.parse_args([])
     parts = ["nudge bench libero"]
     for k, v in vars(args).items():

@@ -7,7 +7,7 @@ into the camera: white dots are the ten planned steps, the first five (the ones 
 before the next replan) joined by a line. The frame's border turns red on a control step
 with robot-obstacle contact (MuJoCo). ::
 
-    python -m nudge.bench.libero.video --out benchmarks/results/libero --task 0 --init 0 \\
+    nudge bench libero-video --out benchmarks/results/libero --task 0 --init 0 \\
         --methods unguided,nudge,nudge-verifier
 
 writes ``libero_<method>.gif`` per method and ``libero_episodes.jpg`` (a strip of frames
@@ -123,18 +123,8 @@ def strip_figure(videos: list[EpisodeVideo], path: str | Path, n: int = 6) -> Pa
     return path
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m nudge.bench.libero.video", description=__doc__.split("\n\n")[0])
-    p.add_argument("--out", type=Path, default=Path("out/libero"), help="folder for the GIFs (default out/libero)")
-    p.add_argument("--task", type=int, default=0)
-    p.add_argument("--init", type=int, default=0)
-    p.add_argument("--condition", default="one")
-    p.add_argument("--methods", default="unguided,omniguide,rail,nudge,nudge-verifier")
-    p.add_argument("--fps", type=int, default=7, help="GIF frames per second (default 7)")
-    p.add_argument("--kappa", type=float, default=None, help="default: <out>/kappa.json")
-    p.add_argument("--rho", type=float, default=0.85)
-    p.add_argument("--every", type=int, default=3, help="keep every k-th control step (default 3)")
-    args = p.parse_args(argv)
+def run(args: argparse.Namespace) -> int:
+    """``nudge bench libero-video`` (arguments: :class:`nudge.bench.libero.cli.Video`)."""
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -147,7 +137,7 @@ def main(argv=None) -> int:
     if kappa is None:
         kpath = args.out / "kappa.json"
         if not kpath.exists():
-            raise SystemExit(f"no {kpath}: pass --kappa or run `nudge bench libero --out {args.out}` first")
+            raise FileNotFoundError(f"no {kpath}: pass --kappa or run `nudge bench libero --out {args.out}` first")
         kappa = json.loads(kpath.read_text())["kappa"]
     task, policy = LiberoTask(args.task), load_pretrained()
     from .rollout import D_SAFE
@@ -169,7 +159,3 @@ def main(argv=None) -> int:
     finally:
         task.close()
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -47,7 +47,7 @@ from .policy import SpherePolicy, load_pretrained
 from .rollout import METRICS, rollout, evaluate
 from .task import Episodes, make_episodes
 
-__all__ = ["PAPER", "calibrate", "run_benchmark", "add_arguments", "check_arguments", "run"]
+__all__ = ["PAPER", "calibrate", "run_benchmark", "run"]
 
 # The paper's Table "Sphere-manifold results" (SPEC section 7).
 PAPER = {
@@ -242,36 +242,16 @@ def write(record: dict, out: Path, command: str, policy: SpherePolicy, figures: 
     print(f"wrote {out}/sphere.json, sphere.md and figures", file=sys.stderr)
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, default=Path("out/sphere"), help="output folder (default out/sphere)")
-    p.add_argument("--episodes", type=int, default=200, help="test episodes (default 200)")
-    p.add_argument("--calibration", type=int, default=200,
-                   help="calibration episodes for kappa, rho and the Gauss-Newton step (default 200)")
-    p.add_argument("--seed", type=int, default=1, help="test-episode seed (default 1)")
-    p.add_argument("--policy", type=Path, default=None, help="checkpoint (default: the shipped one)")
-    p.add_argument("--quick", action="store_true",
-                   help="8 test and 8 calibration episodes, no rho sweep: a smoke test of the pipeline (CI), not a result")
-    p.add_argument("--no-figures", action="store_true", help="write the table and JSON only")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-
-
-def check_arguments(args: argparse.Namespace) -> None:
-    """Raise ``ValueError`` with a one-line message for arguments the benchmark cannot run."""
-    for flag, v in (("--episodes", args.episodes), ("--calibration", args.calibration), ("--threads", args.threads)):
-        if v < 1:
-            raise ValueError(f"{flag} must be >= 1, got {v}")
-    if args.quick and (args.episodes != 200 or args.calibration != 200):
-        raise ValueError("--quick runs 8 test and 8 calibration episodes; give either --quick or --episodes/--calibration")
-
-
 QUICK_NOTE = ("quick mode: 8 episodes, a smoke test of the pipeline, not a result "
               "(the benchmark is `nudge bench sphere`, 200 episodes)")
 
 
 def _command(args: argparse.Namespace) -> str:
     """The command line that reproduces this run (every option that is not the default)."""
+    from .cli import Bench
+
     p = argparse.ArgumentParser()
-    add_arguments(p)
+    Bench.add_arguments(p)
     default = p.parse_args([])
     parts = ["nudge bench sphere"]
     for k, v in vars(args).items():
@@ -282,7 +262,7 @@ def _command(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    check_arguments(args)
+    """``nudge bench sphere`` with arguments checked by :meth:`.cli.Bench.check_arguments`."""
     torch.set_num_threads(args.threads)
     policy = SpherePolicy.load(args.policy) if args.policy else load_pretrained()
     n, nc = (8, 8) if args.quick else (args.episodes, args.calibration)

@@ -1,0 +1,335 @@
+"""The LIBERO-Object task's commands (torch-free: argparse and argument checks only).
+
+``nudge bench libero`` (:class:`Bench`, :mod:`.run`), ``libero-demos`` (:class:`Demos`,
+:mod:`.demos`), ``libero-train`` (:class:`Train`, :mod:`.train`), the studies behind
+docs/libero.md ``libero-check`` (:class:`Check`, :mod:`.check`), ``libero-fidelity``
+(:class:`Fidelity`, :mod:`.fidelity`) and ``libero-video`` (:class:`Video`, :mod:`.video`),
+and ``nudge demo libero`` (:data:`DEMO`, :mod:`.demo`). Each ``run`` checks what it can
+before importing torch or the simulator; the simulator needs the ``libero`` extra, which
+the commands name when it is missing.
+
+Init states: every task ships 50 (0..49). 0-9 are the test episodes (the paper's ten per
+task; ``nudge bench libero --inits``), 10-49 feed the demonstrations and calibration
+(``--calib-inits``, ``libero-demos --inits``), which refuse test init states.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from nudge.bench.kit.commands import Command, check_count, check_writable
+
+from .env import N_INITS, TASKS, TEST_INITS
+from .obstacles import CONDITIONS
+
+__all__ = ["COMMANDS", "DEMO", "METHOD_KEYS", "Bench", "Demos", "Train", "Check", "Fidelity", "Video", "int_ranges"]
+
+# the method keys of nudge bench libero (run.METHODS, which says what each runs; a test keeps the two equal)
+METHOD_KEYS = ("unguided", "omniguide", "rail", "nudge", "nudge-cal", "nudge-verifier", "nudge-verifier-esdf",
+               "nudge-held")
+_TEST = f"{TEST_INITS[0]}-{TEST_INITS[-1]}"  # "0-9"
+_INITS_NOTE = (f"each task has init states 0..{N_INITS - 1}: {_TEST} are the test episodes, "
+               f"{TEST_INITS[-1] + 1}-{N_INITS - 1} the demonstrations' and calibration's")
+
+
+def int_ranges(flag: str, text: str, low: int, high: int, what: str) -> list[int]:
+    """``"10-19,25"`` -> ``[10, ..., 19, 25]``, each value in ``low..high``.
+
+    Raises ``ValueError`` naming ``flag`` for a word that is not a number or range, a
+    reversed range (``3-1``), a value out of ``low..high`` (``what`` names them) or nothing.
+    """
+    out: list[int] = []
+    for part in str(text).split(","):
+        part = part.strip()
+        if not part:
+            continue
+        a, sep, b = part.partition("-")
+        try:
+            first, last = (int(a), int(b)) if sep else (int(part), int(part))
+        except ValueError:
+            raise ValueError(f"{flag} {text!r}: {part!r} is not an integer or a range like 0-4") from None
+        if first > last:
+            raise ValueError(f"{flag} {text!r}: {part!r} is a reversed range; write {last}-{first}")
+        bad = [v for v in (first, last) if not low <= v <= high]
+        if bad:
+            raise ValueError(f"{flag} {text!r}: {bad[0]} is not one of {what} {low}..{high}")
+        out.extend(range(first, last + 1))
+    if not out:
+        raise ValueError(f"{flag} {text!r}: give at least one of {what} {low}..{high}")
+    return out
+
+
+def _tasks(flag: str, text: str) -> list[int]:
+    """Task indices or names, comma-separated, ranges like 0-4; ``all`` for every task."""
+    if text == "all":
+        return list(range(len(TASKS)))
+    out: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if part in TASKS:
+            out.append(TASKS.index(part))
+        elif part:
+            out.extend(int_ranges(flag, part, 0, len(TASKS) - 1, "the task indices"))
+    if not out:
+        raise ValueError(f"{flag} {text!r}: give task indices 0..{len(TASKS) - 1} or names")
+    return out
+
+
+class Bench:
+    """``nudge bench libero``: arguments here, checks here and in :func:`.run.check_arguments`."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--out", type=Path, default=Path("out/libero"), help="output folder (default out/libero)")
+        p.add_argument("--policy", type=Path, default=None, help="checkpoint (default: the shipped one)")
+        p.add_argument("--tasks", default=f"0-{len(TASKS) - 1}",
+                       help=f"task indices 0..{len(TASKS) - 1}, e.g. 0-9 or 0,3 (default 0-9)")
+        p.add_argument("--inits", default=_TEST,
+                       help=f"init states of the test episodes, e.g. 0-4 or 0,3 (default {_TEST}: the test "
+                            f"episodes, the paper's 100 per cell; 0-4 gives 50); {_INITS_NOTE}, and any of "
+                            f"0..{N_INITS - 1} is accepted here")
+        p.add_argument("--conditions", default=",".join(CONDITIONS),
+                       help=f"obstacle conditions, comma-separated: {', '.join(CONDITIONS)} "
+                            f"(default {','.join(CONDITIONS)})")
+        p.add_argument("--methods", default="default",
+                       help=f"comma-separated methods ({', '.join(METHOD_KEYS)}) run in every condition, or "
+                            f"'default' (each condition's own set)")
+        p.add_argument("--calib-rhos", default="0.5,0.7,0.85",
+                       help="rho values tried on calibration episodes for nudge-cal (default 0.5,0.7,0.85)")
+        p.add_argument("--verifier-margin", type=float, default=0.02,
+                       help="the RAIL-style check's sphere clearance in m (default 0.02: the EEF decoder's p95 "
+                            "error over 5 executed steps is about 1.4 cm)")
+        p.add_argument("--rho", type=float, default=0.85, help="NUDGE's normalized weight (default 0.85, the paper's)")
+        p.add_argument("--d-safe", type=float, default=0.02,
+                       help="the cost's margin in m (default 0.02, chosen on calibration episodes among "
+                            "0.01 / 0.02 / 0.03)")
+        p.add_argument("--kappa", type=float, default=None, help="skip calibration and use this kappa")
+        p.add_argument("--calib-inits", default="10,11",
+                       help=f"init states for kappa and rho, not test ones (default 10,11; {_INITS_NOTE})")
+        p.add_argument("--action-scale", default="fitted",
+                       help="the decoder's m and rad per unit action: 'fitted' (the controller's measured gain, "
+                            "default), 'nominal' (0.05 x3, 0.5 x3) or six comma-separated numbers")
+        p.add_argument("--seed", type=int, default=0, help="obstacle-draw seed (default 0)")
+        p.add_argument("--noise-seed", type=int, default=0, help="sampler-noise seed (default 0)")
+        p.add_argument("--max-steps", type=int, default=280, help="control steps per episode (default 280, LIBERO's)")
+        p.add_argument("--exec-steps", type=int, default=5, help="actions executed per chunk of 10 (default 5)")
+        p.add_argument("--workers", type=int, default=1, help="processes, each running whole tasks (default 1)")
+        p.add_argument("--threads", type=int, default=1, help="torch CPU threads per process (default 1)")
+        p.add_argument("--quick", action="store_true",
+                       help="1 task, 2 episodes (one obstacle), unguided, NUDGE and NUDGE + verifier: a smoke test "
+                            "of the pipeline, not a result")
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        int_ranges("--tasks", args.tasks, 0, len(TASKS) - 1, "the task indices")
+        int_ranges("--inits", args.inits, 0, N_INITS - 1, "the init states")
+        int_ranges("--calib-inits", args.calib_inits, 0, N_INITS - 1, "the init states")
+        check_writable("--out", args.out)
+        from . import require_libero
+        from . import run as libero_run
+
+        libero_run.check_arguments(args)
+        require_libero()
+        return libero_run.run(args)
+
+
+class Demos:
+    """``nudge bench libero-demos``: the scripted expert's demonstrations (:mod:`.demos`)."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--out", type=Path, default=Path("data/libero_demos"),
+                       help="output folder, one LIBERO-layout HDF5 file per task (default data/libero_demos)")
+        p.add_argument("--tasks", default="all",
+                       help="LIBERO-Object task indices (0-9) or names, comma-separated, ranges like 0-4 "
+                            "(default all)")
+        p.add_argument("--inits", default=f"{TEST_INITS[-1] + 1}-{N_INITS - 1}",
+                       help=f"init states, e.g. 10-49 or 10,12 (default {TEST_INITS[-1] + 1}-{N_INITS - 1}; "
+                            f"{_TEST} are the test episodes and refused)")
+        p.add_argument("--variants", type=int, default=1,
+                       help="demos per init state, each with its own draw (default 1)")
+        p.add_argument("--seed", type=int, default=0, help="random seed of the expert's variation (default 0)")
+        p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        from . import require_libero
+        from .demos import demo_path, digest, generate, plan
+
+        check_count("--workers", args.workers)
+        check_count("--variants", args.variants)
+        tasks = _tasks("--tasks", args.tasks)
+        inits = int_ranges("--inits", args.inits, 0, N_INITS - 1, "the init states")
+        plan(tasks, inits, args.variants)  # refuses test init states before anything is built
+        check_writable("--out", args.out)
+        require_libero()
+        summary = generate(args.out, tasks, inits, seed=args.seed, workers=args.workers, variants=args.variants,
+                           progress=not args.no_progress)
+        n_ok = n_fail = 0
+        for name, s in summary.items():
+            n_ok, n_fail = n_ok + s["ok"], n_fail + s["failed"]
+            run = s["ok"] + s["failed"]
+            mean_s = sum(s["seconds"]) / run if run else float("nan")
+            print(f"{name}: {s['ok']} written, {s['failed']} failed, {s['skipped']} already done"
+                  + (f", {mean_s:.1f} s/episode" if run else ""))
+        print(f"{n_ok} demonstrations written, {n_fail} failed expert episodes (not written)")
+        for t in tasks:
+            path = demo_path(args.out, t)
+            if path.exists():
+                print(f"{path}  sha256 {digest(path)[:16]}")
+        return 0
+
+
+class Train:
+    """``nudge bench libero-train``: the flow-matching policy from the demonstrations (:mod:`.train`)."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--demos", type=Path, default=Path("data/libero_demos"),
+                       help="folder (or one file) of nudge bench libero-demos HDF5 files (default data/libero_demos)")
+        p.add_argument("--out", type=Path, default=Path("data/libero_policy.safetensors"),
+                       help="checkpoint to write; loss log, loss plot and a provenance README beside it "
+                            "(default data/libero_policy.safetensors)")
+        p.add_argument("--steps", type=int, default=20_000, help="optimizer steps (default 20,000)")
+        p.add_argument("--batch", type=int, default=256, help="batch size (default 256)")
+        p.add_argument("--hidden", type=int, default=256, help="hidden width of the denoiser (default 256)")
+        p.add_argument("--depth", type=int, default=4, help="residual blocks of the denoiser (default 4)")
+        p.add_argument("--lr", type=float, default=3e-4, help="peak learning rate (default 3e-4)")
+        p.add_argument("--inits", default=None,
+                       help="train on the demos of these init states only, e.g. 10-24 (default: every demo found)")
+        p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+        p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        import math
+        import sys
+
+        for name in ("steps", "batch", "hidden", "depth", "threads"):
+            check_count("--" + name, getattr(args, name))
+        if not (math.isfinite(args.lr) and args.lr > 0):
+            raise ValueError(f"--lr must be > 0, got {args.lr!r}")
+        inits = None if args.inits is None else int_ranges("--inits", args.inits, 0, N_INITS - 1, "the init states")
+        check_writable("--out", args.out, folder=False)
+        from .train import TrainConfig, data_digest, load_demos, train, write_readme
+
+        episodes = load_demos(args.demos, inits)
+        if not episodes:
+            raise ValueError(f"no demonstrations in {args.demos}" + (f" for init states {args.inits}" if inits else ""))
+        files = sorted(Path(args.demos).glob("*.hdf5")) if Path(args.demos).is_dir() else [Path(args.demos)]
+        cfg = TrainConfig(steps=args.steps, batch=args.batch, hidden=args.hidden, depth=args.depth, lr=args.lr,
+                          seed=args.seed, threads=args.threads)
+        prov = {"data": {"files": f"{len(files)} files under {args.demos}", "sha256": data_digest(episodes)}}
+        policy = train(episodes, args.out, cfg, progress=not args.no_progress, provenance=prov)
+        command = "nudge bench libero-train " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else "nudge bench libero-train"
+        readme = write_readme(args.out, policy.info, command)
+        print(f"wrote {args.out}, {Path(args.out).with_suffix('.loss.png')}, {readme}")
+        return 0
+
+
+class Check:
+    """``nudge bench libero-check``: step timings, FK and ESDF against the simulator, pictures (:mod:`.check`)."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--task", default="0", help="task index 0-9 or name (default 0)")
+        p.add_argument("--figures", type=Path, default=None,
+                       help="folder for the PNGs of the conditions (default: no figures)")
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        _tasks("--task", args.task)
+        if args.figures is not None:
+            check_writable("--figures", args.figures)
+        from . import require_libero
+        from .check import run
+
+        require_libero()
+        return run(args)
+
+
+class Fidelity:
+    """``nudge bench libero-fidelity``: the OSC controller's response and the EEF decoder's fidelity (:mod:`.fidelity`)."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--out", type=Path, default=Path("data/libero_fidelity"),
+                       help="folder for fidelity.json and the recorded runs (default data/libero_fidelity)")
+        p.add_argument("--figure", type=Path, default=None, help="PNG of the chunk errors (default: none)")
+        p.add_argument("--tasks", default="0,2,7", help="task indices, comma-separated (default 0,2,7)")
+        p.add_argument("--seed", type=int, default=0, help="random seed of the random-action rollouts (default 0)")
+        p.add_argument("--demos", type=Path, default=None,
+                       help="also compare chunks over these demos (nudge bench libero-demos --out ...)")
+        p.add_argument("--demos-per-task", type=int, default=None,
+                       help="at most this many demos per task from --demos (default: all)")
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        _tasks("--tasks", args.tasks)
+        if args.demos_per_task is not None:
+            check_count("--demos-per-task", args.demos_per_task)
+        check_writable("--out", args.out)
+        if args.figure is not None:
+            check_writable("--figure", args.figure, folder=False)
+        from . import require_libero
+        from .fidelity import run
+
+        require_libero()
+        return run(args)
+
+
+class Video:
+    """``nudge bench libero-video``: one episode per method as a GIF with the planned TCP path (:mod:`.video`)."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--out", type=Path, default=Path("out/libero"),
+                       help="folder for the GIFs; its kappa.json is read unless --kappa is given (default out/libero)")
+        p.add_argument("--task", type=int, default=0, help=f"task index 0..{len(TASKS) - 1} (default 0)")
+        p.add_argument("--init", type=int, default=0, help=f"init state 0..{N_INITS - 1} (default 0, a test episode)")
+        p.add_argument("--condition", default="one", choices=CONDITIONS, help="obstacle condition (default one)")
+        p.add_argument("--methods", default="unguided,omniguide,rail,nudge,nudge-verifier",
+                       help=f"comma-separated methods of {', '.join(METHOD_KEYS)} "
+                            f"(default unguided,omniguide,rail,nudge,nudge-verifier)")
+        p.add_argument("--fps", type=int, default=7, help="GIF frames per second (default 7)")
+        p.add_argument("--kappa", type=float, default=None, help="kappa (default: <out>/kappa.json)")
+        p.add_argument("--rho", type=float, default=0.85, help="NUDGE's normalized weight (default 0.85, the paper's)")
+        p.add_argument("--every", type=int, default=3, help="keep every k-th control step (default 3)")
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        _tasks("--task", str(args.task))
+        int_ranges("--init", str(args.init), 0, N_INITS - 1, "the init states")
+        bad = [m for m in args.methods.split(",") if m not in METHOD_KEYS]
+        if bad:
+            raise ValueError(f"--methods: unknown {', '.join(bad)}; valid: {', '.join(METHOD_KEYS)}")
+        check_count("--fps", args.fps)
+        check_count("--every", args.every)
+        check_writable("--out", args.out)
+        from . import require_libero
+        from .video import run
+
+        require_libero()
+        return run(args)
+
+
+COMMANDS = (
+    Command("libero", "the LIBERO-Object policy in closed loop, every method and obstacle condition: table, JSON",
+            "nudge.bench.libero.cli:Bench"),
+    Command("libero-demos", "generate LIBERO-Object demonstrations with the scripted expert "
+                            "(LIBERO's HDF5 layout; resumable)", "nudge.bench.libero.cli:Demos"),
+    Command("libero-train", "train the LIBERO-Object flow-matching policy on the demonstrations",
+            "nudge.bench.libero.cli:Train"),
+    Command("libero-check", "where a step's time goes, FK and the ESDF against the simulator, the conditions' "
+                            "pictures (docs/libero.md)", "nudge.bench.libero.cli:Check"),
+    Command("libero-fidelity", "the OSC controller's response to an action and the EEF decoder's fidelity "
+                               "(docs/libero.md)", "nudge.bench.libero.cli:Fidelity"),
+    Command("libero-video", "one episode per method as a GIF with the planned TCP path drawn in",
+            "nudge.bench.libero.cli:Video"),
+)
+
+DEMO = Command("libero", "one NUDGE-guided LIBERO-Object episode with an obstacle, as a GIF (libero extra; "
+                         "about a minute)", "nudge.bench.libero.demo")
