@@ -34,19 +34,20 @@ def test_every_option_has_help_and_no_markup():
         for text in texts:
             assert "``" not in text and ":func:" not in text, f"{prog}: reStructuredText in help: {text!r}"
     assert {"nudge spherize", "nudge serve-esdf", "nudge robots", "nudge demo", "nudge bench sphere",
-            "nudge bench sphere-demos", "nudge bench sphere-train"} <= seen
+            "nudge bench sphere-demos", "nudge bench sphere-train", "nudge demo sphere", "nudge demo libero",
+            "nudge bench libero", "nudge bench libero-check", "nudge bench libero-fidelity", "nudge bench libero-video"} <= seen
 
 
 @pytest.mark.parametrize("argv, prog, says", [
-    (["demo", "--bogus"], "nudge demo", "unrecognized arguments: --bogus"),
-    (["demo", "--episodes", "0"], "nudge demo", "--episodes must be >= 1, got 0"),
-    (["demo", "--episodes", "x"], "nudge demo", "invalid int value"),
-    (["demo", "--rho", "nan"], "nudge demo", "--rho must be"),
+    (["demo", "--bogus"], "nudge demo sphere", "unrecognized arguments: --bogus"),
+    (["demo", "--episodes", "0"], "nudge demo sphere", "--episodes must be in 1..10000, got 0"),
+    (["demo", "--episodes", "x"], "nudge demo sphere", "invalid int value"),
+    (["demo", "--rho", "nan"], "nudge demo sphere", "--rho must be"),
     (["bench", "sphere", "--robot", "ur5e"], "nudge bench sphere", "Panda-only: use --robot panda"),
-    (["bench", "sphere", "--episodes", "0"], "nudge bench sphere", "--episodes must be >= 1"),
+    (["bench", "sphere", "--episodes", "0"], "nudge bench sphere", "--episodes must be in 1..100000"),
     (["bench", "sphere", "--quick", "--episodes", "3"], "nudge bench sphere", "give either --quick"),
     (["bench", "sphere", "--policy", "/nonexistent/p.safetensors"], "nudge bench sphere", "no policy checkpoint"),
-    (["bench", "sphere-demos", "--n", "0"], "nudge bench sphere-demos", "--n must be >= 1"),
+    (["bench", "sphere-demos", "--n", "0"], "nudge bench sphere-demos", "--n must be in 1..10000000"),
     (["bench", "sphere-train", "--noise-frac", "2"], "nudge bench sphere-train", "--noise-frac must be in [0, 1]"),
     (["bench", "sphere-train", "--demos", "/nonexistent/d.npz"], "nudge bench sphere-train", "sphere-demos --out"),
     (["bench", "sphere-train", "--bogus"], "nudge bench sphere-train", "unrecognized arguments"),

@@ -60,8 +60,12 @@ def check_count(flag: str, value, minimum=1, maximum=None) -> None:
     """
     ok = math.isfinite(value) and value >= minimum and (maximum is None or value <= maximum)
     if not ok:
-        bound = f">= {minimum:g}" if maximum is None else f"in {minimum:g}..{maximum:g}"
+        bound = f">= {_number(minimum)}" if maximum is None else f"in {_number(minimum)}..{_number(maximum)}"
         raise ValueError(f"{flag} must be {bound}, got {value!r}")
+
+
+def _number(v) -> str:
+    return str(int(v)) if float(v).is_integer() else f"{v:g}"
 
 
 def check_fraction(flag: str, value: float) -> None:
