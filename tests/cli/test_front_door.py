@@ -4,6 +4,7 @@ docs links resolve."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import re
 import subprocess
@@ -159,3 +160,44 @@ def test_a_short_demo_prints_no_pybullet_noise():
     for text in (done.stdout, done.stderr):
         assert "argv[0]" not in text and "pybullet build time" not in text
     assert "| Vanilla |" in done.stdout and "| NUDGE rho=0.3 |" in done.stdout
+
+
+def test_the_readme_is_a_front_page_whose_links_resolve():
+    readme = REPO / "README.md"
+    assert readme.stat().st_size < 20_000
+    text = readme.read_text()
+    links = re.findall(r"\]\(((?:docs|benchmarks|src|examples)/[^)#\s]+)(?:#[^)]*)?\)", text)
+    assert links, "the README links no docs page"
+    # docs/testing.md (running and selecting the tests) is written on the tests' own branch
+    missing = [link for link in links if not (REPO / link).exists() and link != "docs/testing.md"]
+    assert not missing, f"README links to missing files: {missing}"
+    for page in sorted((REPO / "docs").glob("*.md")):  # the pages it links link on
+        for link in re.findall(r"\]\(([\w./-]+\.md)(?:#[^)]*)?\)", page.read_text()):
+            if not link.startswith("http"):
+                assert (page.parent / link).exists() or (page.name == "install.md" and link == "testing.md"), \
+                    f"{page.name} links to missing {link}"
+
+
+def test_the_readme_headline_rows_are_the_committed_results():
+    results = "\n".join(p.read_text() for p in (REPO / "benchmarks" / "results").rglob("*.md"))
+    rows = [line for line in (REPO / "README.md").read_text().splitlines()
+            if line.startswith("| ") and not line.startswith(("| Method |", "|---"))]
+    assert len(rows) >= 10
+    for row in rows:
+        assert row in results, f"README row not in benchmarks/results: {row}"
+
+
+def test_docs_cli_lists_every_command():
+    from nudge.cli import build_parser
+
+    text = (REPO / "docs" / "cli.md").read_text()
+
+    def names(parser, prog):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    yield f"{prog} {name}", sub
+                    yield from names(sub, f"{prog} {name}")
+
+    progs = [p for p, sub in names(build_parser(load_all=True), "nudge") if p not in ("nudge demo", "nudge bench")]
+    assert progs and all(f"`{p}`" in text for p in progs), [p for p in progs if f"`{p}`" not in text]
