@@ -148,7 +148,7 @@ def test_sphere_demo_follows_the_committed_benchmark():
 
 def test_pybullet_prints_nothing():
     pytest.importorskip("pybullet")
-    code = "from nudge.bench.contact import BoxContactChecker; BoxContactChecker(); print('ready')"
+    code = "from nudge.bench.sphere.contact import BoxContactChecker; BoxContactChecker(); print('ready')"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout == "ready\n" and done.stderr == ""
 
