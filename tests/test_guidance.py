@@ -175,6 +175,42 @@ def test_calibrate_kappa_is_the_median_nonzero_linf_norm(setup, tmp_path):
     assert nudge.Guide(cost, dec, rho=0.05, kappa=cal).kappa == cal.kappa
 
 
+def test_calibrate_kappa_pairs_each_chunk_with_its_own_world(setup):
+    """A map per replan: chunk i is scored in worlds[i] alone. Reference in float64: the
+    median of the l_inf norms computed chunk by chunk, each in its own world."""
+    robot, cost, dec, A, q_t = setup
+    A, q_t = A.double(), q_t.double()
+    near = Union([Box(center=(0.45, 0.0, 0.45), half_extents=(0.06, 0.08, 0.06))])
+    far = Box(center=(5.0, 5.0, 5.0), half_extents=(0.1, 0.1, 0.1))
+    other = Union([Box(center=(0.40, 0.05, 0.50), half_extents=(0.08, 0.08, 0.05))])
+    worlds = [near, far, other, near]
+    ref = []
+    for i, w in enumerate(worlds):
+        c = nudge.CollisionCost(robot, w, d_safe=cost.d_safe)
+        _, g = nudge.Guide(c, dec, w=1.0).gradient(A[i:i + 1], q_t[i:i + 1])
+        ref.append(float(g.abs().max()))
+    nz = [v for v in ref if v > 0]
+    assert ref[1] == 0.0 and len(nz) >= 2, "fixture: the far world scores nothing, the others something"
+    cal = nudge.calibrate_kappa(cost, dec, A, q_t, worlds=worlds, meta={"maps": "per replan"})
+    assert cal.kappa == pytest.approx(statistics.median(nz), rel=1e-12)
+    assert (cal.n_chunks, cal.n_nonzero, cal.d_safe) == (4, len(nz), cost.d_safe)
+    torch.testing.assert_close(nudge.gradient_norms(cost, dec, A, q_t, worlds=worlds),
+                               torch.tensor(ref, dtype=torch.float64), rtol=1e-12, atol=0.0)
+    # not the same as scoring every chunk in every world
+    assert nudge.gradient_norms([nudge.CollisionCost(robot, w, d_safe=cost.d_safe) for w in worlds], dec, A,
+                                q_t).shape == (16,)
+    # norms from several processes pool into one value
+    parts = [nudge.gradient_norms(cost, dec, A[s], q_t[s], worlds=worlds[s]) for s in (slice(0, 2), slice(2, 4))]
+    pooled = nudge.KappaCalibration.from_norms(torch.cat(parts), cost.d_safe)
+    assert pooled.kappa == cal.kappa
+    with pytest.raises(ValueError, match="one SDF per chunk"):
+        nudge.calibrate_kappa(cost, dec, A, q_t, worlds=worlds[:3])
+    with pytest.raises(ValueError, match="one CollisionCost"):
+        nudge.calibrate_kappa([cost, cost], dec, A, q_t, worlds=worlds)
+    with pytest.raises(ValueError, match="no calibration chunk"):
+        nudge.calibrate_kappa(cost, dec, A, q_t, worlds=[far] * 4)
+
+
 # ------------------------------------------------------------------ bad input (issue 13)
 @pytest.mark.parametrize("kw, match", [
     (dict(w=float("inf")), "w"), (dict(w=float("nan")), "w"), (dict(w=1e39), "float32"),

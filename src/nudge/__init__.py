@@ -13,7 +13,7 @@ Quick start::
 from nudge import decoders, ik, rotations, samplers, world
 from nudge.cost import CollisionCost, CostDiagnostics
 from nudge.gauss_newton import GaussNewtonStep
-from nudge.guidance import Guide, GuideInfo, KappaCalibration, calibrate_kappa, rho_to_w, w_to_rho
+from nudge.guidance import Guide, GuideInfo, KappaCalibration, calibrate_kappa, gradient_norms, rho_to_w, w_to_rho
 from nudge.robot.model import Robot, builtin_robots, load_robot
 from nudge.robot.spheres import Payload, CollisionSphere
 from nudge.verifier import NudgeVerifier, Verdict
@@ -33,6 +33,7 @@ __all__ = [
     "Verdict",
     "KappaCalibration",
     "calibrate_kappa",
+    "gradient_norms",
     "rho_to_w",
     "w_to_rho",
     "load_robot",

@@ -215,12 +215,9 @@ class _Libero:
 
     @staticmethod
     def run(args: argparse.Namespace) -> int:
-        from nudge.bench.libero import require_libero
         from nudge.bench.libero import run as libero_run
 
-        libero_run.check_arguments(args)
-        require_libero()
-        return libero_run.run(args)
+        return libero_run.run(args)  # checks the flags (RunConfig) before it needs the libero extra
 
 
 class _LiberoTrain:

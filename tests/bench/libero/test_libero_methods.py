@@ -13,11 +13,11 @@ import torch  # noqa: E402
 from nudge.bench.libero import LiberoTask  # noqa: E402
 from nudge.bench.libero.expert import NOOP, SETTLE_STEPS, run_expert  # noqa: E402
 from nudge.bench.libero.held import HeldObject, fit_object_spheres, object_mesh  # noqa: E402
-from nudge.bench.libero.methods import HOLD_LIMIT, ChunkFilter, OmniGuideStyle, obstacle_world  # noqa: E402
 from nudge.bench.libero.obstacles import MOVING_AMPLITUDE, MOVING_PERIOD  # noqa: E402
 from nudge.bench.libero.policy import FITTED_SCALE, load_pretrained, pretrained_path, state_vector  # noqa: E402
 from nudge.bench.libero.robot import GRIP_SITE  # noqa: E402
-from nudge.bench.libero.rollout import Nudge, Unguided, finish_chunk  # noqa: E402
+from nudge.bench.libero.planners import (HOLD_LIMIT, ChunkFilter, Nudge, OmniGuideStyle, Unguided,  # noqa: E402
+                                         finish_chunk, obstacle_world)
 
 
 @pytest.fixture(scope="module")
@@ -58,6 +58,11 @@ def test_obstacle_world_is_the_simulators_spheres_in_the_base_frame(task):
     assert obstacle_world(task).is_empty
 
 
+def _plan(planner, task, state, noise):
+    planner.begin(task)
+    return planner.plan(state, noise)
+
+
 def _toward(task, target_world, policy, scale=1.0):
     """A chunk of LIBERO actions [10, 7] moving the grip site toward ``target_world``."""
     d = np.asarray(target_world) - _grip(task)
@@ -72,7 +77,7 @@ def test_chunk_filter_rejects_into_the_obstacle_and_falls_back_to_the_checked_ta
     _settle(task, 0, "one")
     robot = task.robot
     f = ChunkFilter(robot, policy.decoder(robot, action_scale=FITTED_SCALE), "truth", margin=0.02)
-    f.begin_episode(task)
+    f.begin(task)
     o = np.asarray(task.obstacles[0].center)
     A_bad, a_bad = _toward(task, o, policy)
     out, ok = f(task, A_bad, a_bad)
@@ -89,19 +94,21 @@ def test_chunk_filter_rejects_into_the_obstacle_and_falls_back_to_the_checked_ta
         f(task, A_bad, a_bad)
     assert not f.stop
     f(task, A_bad, a_bad)
-    assert f.stop and f.episode_stats() == {"rejected_replans": HOLD_LIMIT + 1, "checked_replans": HOLD_LIMIT + 2}
+    assert f.stop and f.stats() == {"rejected_replans": HOLD_LIMIT + 1, "checked_replans": HOLD_LIMIT + 2}
 
 
 def test_guided_planners_at_weight_zero_reproduce_the_policy_exactly(task, policy):
     obs = _settle(task, 0, "one")
     s = state_vector(obs, task.target, task.basket, task.index)
     noise = torch.randn(1, 10, 7, generator=torch.Generator().manual_seed(3))
-    ref = Unguided(policy).plan(task, s, noise)
-    nudge0 = Nudge(policy, rho=0.0, kappa=1.0, action_scale=FITTED_SCALE, robot=task.robot).plan(task, s, noise)
-    omni0 = OmniGuideStyle(policy, scale=0.0, action_scale=FITTED_SCALE, robot=task.robot).plan(task, s, noise)
+    ref = _plan(Unguided(policy), task, s, noise)
+    nudge0 = _plan(Nudge(policy, rho=0.0, kappa=1.0, action_scale=FITTED_SCALE, robot=task.robot), task, s, noise)
+    omni0 = _plan(OmniGuideStyle(policy, scale=0.0, action_scale=FITTED_SCALE, robot=task.robot), task, s, noise)
     assert np.array_equal(ref, nudge0) and np.array_equal(ref, omni0)
-    guided = Nudge(policy, rho=0.85, kappa=0.005, action_scale=FITTED_SCALE, robot=task.robot).plan(task, s, noise)
+    guided = _plan(Nudge(policy, rho=0.85, kappa=0.005, action_scale=FITTED_SCALE, robot=task.robot), task, s, noise)
     assert not np.array_equal(ref, guided)  # the obstacle is near the start: guidance acts
+    with pytest.raises(RuntimeError, match="before begin"):
+        Nudge(policy, rho=0.85, kappa=0.005, robot=task.robot).plan(s, noise)
 
 
 def test_moving_obstacle_follows_its_path_without_a_recompile(task):
@@ -128,14 +135,14 @@ def test_moving_obstacle_follows_its_path_without_a_recompile(task):
 
 def test_object_spheres_cover_the_carton_and_ride_on_the_hand_from_grasp_to_release(task):
     task.reset(0)
-    hull = object_mesh(task.model, task.data, task._target_body)
+    hull = object_mesh(task.model, task.data, task.target_body)
     assert 0.12 < hull.extents.max() < 0.15  # the milk carton is about 13 cm tall
     c, r, report = fit_object_spheres(task)
     pts = hull.sample(2000)
     gap = (np.linalg.norm(pts[:, None] - c[None], axis=-1) - r[None]).min(1)
     assert (gap <= 0.002).mean() > 0.95 and report.n_spheres <= 10
     h = HeldObject()
-    h.begin_episode(task)
+    h.begin(task)
     held = []
 
     def hook(task_, t, a, obs):
@@ -146,7 +153,7 @@ def test_object_spheres_cover_the_carton_and_ride_on_the_hand_from_grasp_to_rele
             rob = h.robot(task_, task_.robot)
             q = torch.as_tensor(task_.q)
             centres = rob.sphere_centers(q)[-len(r):].numpy() + task_.T_world_base[:3, 3]
-            obj = task_.body_pos(task_._target_body)
+            obj = task_.body_pos(task_.target_body)
             held.append(float(np.linalg.norm(centres.mean(0) - obj)))
 
     ep = run_expert(task, 12, seed=0, record=False, step_hook=hook, extra_steps=15)
@@ -159,7 +166,7 @@ def test_prefix_fallback_runs_the_checked_steps_then_holds(task, policy):
     _settle(task, 0, "one")
     robot = task.robot
     f = ChunkFilter(robot, policy.decoder(robot, action_scale=FITTED_SCALE), "truth", margin=0.02, fallback="prefix")
-    f.begin_episode(task)
+    f.begin(task)
     o = np.asarray(task.obstacles[0].center)
     d = o - _grip(task)
     gap = np.linalg.norm(d) - task.obstacles[0].radius
@@ -174,7 +181,7 @@ def test_prefix_fallback_runs_the_checked_steps_then_holds(task, policy):
     assert not ok, f"the chunk should end within the margin (gap {gap:.3f} m)"
     n = int(np.argmax(np.all(out[:, :6] == 0, axis=1)))  # the first hold step
     assert 4 <= n < 10 and np.array_equal(out[:n], acts[:n]) and np.all(out[n:, :6] == 0)
-    assert f.rejected_in_row == 0 and not f.stop and f.episode_stats()["prefix_replans"] == 1
+    assert f.rejected_in_row == 0 and not f.stop and f.stats()["prefix_replans"] == 1
 
 
 def test_episode_video_frames_and_gif(task, policy, tmp_path):

@@ -1,7 +1,7 @@
-"""The LIBERO-Object policy: sampling, guidance at weight 0, training, checkpoints, the closed loop.
+"""The LIBERO-Object policy: sampling, guidance at weight 0, training, checkpoints, the acceptance bars.
 
 The policy and training tests run in the core environment on a tiny synthetic dataset;
-the HDF5 reader needs h5py, the closed-loop smoke test the ``libero`` extra.
+the HDF5 reader needs h5py (the closed loop: test_libero_run.py).
 """
 
 from __future__ import annotations
@@ -173,49 +173,6 @@ def test_hdf5_reader(tmp_path):
     np.testing.assert_array_equal(ep.states, state_vector(raw, "t", "b", 2))
 
 
-def test_quick_smoke(tmp_path):
-    """``nudge bench libero --quick`` end to end (needs the libero extra and the shipped policy)."""
-    pytest.importorskip("libero.libero")
-    from nudge.bench.libero.policy import pretrained_path
-
-    if not pretrained_path().exists():
-        pytest.skip("no shipped LIBERO policy")
-    from nudge.cli import main
-
-    assert main(["bench", "libero", "--quick", "--out", str(tmp_path)]) == 0
-    rec = json.loads((tmp_path / "libero.json").read_text())
-    assert rec["quick"] and {e["method_key"] for e in rec["episodes"]} == {"unguided", "nudge", "nudge-verifier"}
-    assert len(rec["episodes"]) == 6 and rec["kappa"] > 0
-    assert "smoke test" in (tmp_path / "libero.md").read_text()
-
-
-def test_summary_rates():
-    from nudge.bench.libero.run import summarize
-
-    recs = [dict(task=0, init=0, condition="one", method="Unguided", success=True, steps=100, contact_steps=10,
-                 plan_ms=1.0),
-            dict(task=1, init=0, condition="one", method="Unguided", success=False, steps=300, contact_steps=0,
-                 plan_ms=3.0)]
-    (row,) = summarize(recs)["overall"]
-    assert row["episodes"] == 2 and row["success"] == 50.0 and row["coll_ep"] == 50.0
-    assert row["coll_rate"] == pytest.approx(100 * 10 / 400)  # steps in contact over all steps
-    assert [r["task"] for r in summarize(recs)["per_task"]] == [0, 1]
-    assert row["success_se"] == pytest.approx(100 * np.sqrt(0.5 * 0.5 / 2))
-    # CR's standard error: the ratio estimator's, from the episodes' residuals c_i - CR s_i
-    cr = 10 / 400
-    res = np.array([10 - cr * 100, 0 - cr * 300])
-    assert row["coll_rate_se"] == pytest.approx(100 * np.sqrt((res ** 2).sum() / 1 * 2) / 400)
-    assert row["ends"] == {"time limit": 2} and row["fallback_pct"] == 0.0
-
-
-def test_each_condition_runs_its_methods():
-    from nudge.bench.libero.run import METHODS, PLAN, cells
-
-    assert cells(["none", "one"], "default") == [("none", m) for m in PLAN["none"]] + [("one", m) for m in METHODS]
-    assert cells(["three"], "unguided,rail") == [("three", "unguided"), ("three", "rail")]
-    assert set(PLAN["moving"]) == {"unguided", "nudge", "nudge-verifier"}
-
-
 def test_acceptance_reads_the_bars_off_a_summary():
     from nudge.bench.libero.results import acceptance
 
@@ -232,36 +189,3 @@ def test_acceptance_reads_the_bars_off_a_summary():
     summary["overall"][1] = row("nudge", "one", 43, 5.1)
     got = {bar: ok for bar, ok, _ in acceptance(summary)}
     assert not got["one obstacle: NUDGE SR >= Unguided + 14"] and not got["one obstacle: NUDGE CR <= Unguided CR / 4"]
-
-
-def test_bad_arguments_are_one_line_errors():
-    import argparse
-
-    from nudge.bench.libero.run import add_arguments, check_arguments
-
-    p = argparse.ArgumentParser()
-    add_arguments(p)
-    for argv, match in ((["--tasks", "12"], "--tasks"), (["--conditions", "two"], "--conditions"),
-                        (["--methods", "magic"], "--methods"),
-                        (["--calib-rhos", "1.5"], "--calib-rhos"), (["--verifier-margin", "-1"], "--verifier-margin"), (["--calib-inits", "3"], "test init"),
-                        (["--rho", "1.0"], "--rho"), (["--exec-steps", "11"], "--exec-steps"),
-                        (["--action-scale", "1,2"], "--action-scale"), (["--workers", "0"], "--workers")):
-        with pytest.raises(ValueError, match=match):
-            check_arguments(p.parse_args(argv))
-    check_arguments(p.parse_args([]))
-
-
-def test_resume_reuses_only_records_with_the_same_settings():
-    """A changed d_safe reruns the NUDGE cells; the policy alone, OmniGuide-style and the
-    RAIL-style filter do not depend on it and are reused."""
-    from nudge.bench.libero.policy import FITTED_SCALE
-    from nudge.bench.libero.run import METHODS, settings
-
-    cfg = {"policy": None, "max_steps": 280, "exec_steps": 5, "noise_seed": 0, "episode_seed": 0,
-           "action_scale": FITTED_SCALE, "rho": 0.85, "rho_cal": 0.7, "kappa": 0.0066, "d_safe": 0.03,
-           "verifier_margin": 0.02}
-    other = {**cfg, "d_safe": 0.02}
-    changed = {m for m in METHODS if settings(m, cfg) != settings(m, other)}
-    assert changed == {m for m in METHODS if m.startswith("nudge")}
-    assert settings("rail", cfg) != settings("rail", {**cfg, "verifier_margin": 0.01})
-    assert settings("unguided", cfg) != settings("unguided", {**cfg, "noise_seed": 1})

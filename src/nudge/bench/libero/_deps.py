@@ -3,13 +3,38 @@
 ``MUJOCO_GL`` must be set before MuJoCo is first imported; off-screen rendering here uses
 EGL (``MUJOCO_GL=egl``, software Mesa where no GPU driver is present), so it is the
 default when the variable is unset.
+
+robosuite logs three warnings when it is imported without a private macro file ("No
+private macro file found!", "It is recommended to use a private macro file", "To setup,
+run: ..."): the benchmark needs none (its settings are robosuite's defaults), so this
+module, imported with :mod:`nudge.bench.libero`, drops those three records from
+robosuite's logger (:data:`QUIET_ROBOSUITE`); its other messages still show.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 
 INSTALL_HINT = "pip install nudge-robotics[libero]"
+ROBOSUITE_LOGGER = "robosuite_logs"
+#: the starts of robosuite's import-time messages about a private macro file (dropped)
+QUIET_ROBOSUITE = ("No private macro file found", "It is recommended to use a private macro file",
+                   "To setup, run: python")
+
+
+class _NoMacroFileWarnings(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.getMessage()).startswith(QUIET_ROBOSUITE)
+
+
+def _quiet_robosuite() -> None:
+    logger = logging.getLogger(ROBOSUITE_LOGGER)
+    if not any(isinstance(f, _NoMacroFileWarnings) for f in logger.filters):
+        logger.addFilter(_NoMacroFileWarnings())
+
+
+_quiet_robosuite()
 
 
 def require_libero():

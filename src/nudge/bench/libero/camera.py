@@ -73,34 +73,21 @@ class CameraView:
 
 def geom_labels(model, target_body: str, basket_body: str, obstacle_geoms=()) -> np.ndarray:
     """``[ngeom]`` int16 label of every geom (module doc); bodies are matched by subtree."""
-    import mujoco
+    from .mujoco_util import body_id, body_name, in_subtree
 
-    def root_named(name):
-        b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
-        if b < 0:
-            raise ValueError(f"model has no body {name!r}")
-        return b
-
-    tb, bb = root_named(target_body), root_named(basket_body)
-
-    def under(b, root):
-        while b > 0:
-            if b == root:
-                return True
-            b = int(model.body_parentid[b])
-        return False
-
+    tb, bb = body_id(model, target_body), body_id(model, basket_body)
+    obstacles = set(int(x) for x in obstacle_geoms)
     lab = np.full(model.ngeom, LABELS["other"], dtype=np.int16)
     for g in range(model.ngeom):
         b = int(model.geom_bodyid[g])
-        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or ""
-        if g in set(int(x) for x in obstacle_geoms):
+        name = body_name(model, b)
+        if g in obstacles:
             lab[g] = LABELS["obstacle"]
         elif name.startswith(ROBOT_BODY_PREFIXES):
             lab[g] = LABELS["robot"]
-        elif under(b, tb):
+        elif in_subtree(model, b, tb):
             lab[g] = LABELS["target"]
-        elif under(b, bb):
+        elif in_subtree(model, b, bb):
             lab[g] = LABELS["basket"]
         elif name in SUPPORT_BODIES or b == 0:
             lab[g] = LABELS["support"]

@@ -106,7 +106,8 @@ def sphere_check(task, inits=range(3), seed: int = 0, band: float = 0.10) -> dic
     from nudge.world import depth_to_points
 
     from .policy import load_pretrained
-    from .rollout import Unguided, run_episode
+    from .planners import Unguided
+    from .rollout import run_episode
 
     policy = load_pretrained()
     errs, n_replans = [], [0]

@@ -24,8 +24,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .mujoco_util import collides, in_subtree, robot_geom_mask
+
 CONTACT_TOL = 1e-4
-ROBOT_PREFIXES = ("robot0_", "gripper0_")
 
 
 @dataclass(frozen=True)
@@ -62,27 +63,13 @@ class ContactReading:
                               min(self.min_distance, other.min_distance), self.pairs + other.pairs)
 
 
-def _collides(model, g: int) -> bool:
-    return bool(model.geom_contype[g] or model.geom_conaffinity[g])
-
-
 def contact_groups(model, obstacle_geoms, target_root_body: int) -> ContactGroups:
-    """Collision geoms of the robot and of the target (the subtree of ``target_root_body``)."""
-    import mujoco
-
-    robot, obj = [], []
-    for g in range(model.ngeom):
-        if not _collides(model, g):
-            continue
-        b = int(model.geom_bodyid[g])
-        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or ""
-        if name.startswith(ROBOT_PREFIXES):
-            robot.append(g)
-            continue
-        while b > 0 and b != target_root_body:
-            b = int(model.body_parentid[b])
-        if b == target_root_body and b > 0:
-            obj.append(g)
+    """Collision geoms of the robot (:func:`~.mujoco_util.robot_geom_mask`) and of the
+    target (the subtree of ``target_root_body``)."""
+    is_robot = robot_geom_mask(model)
+    robot = [g for g in range(model.ngeom) if is_robot[g]]
+    obj = [g for g in range(model.ngeom) if not is_robot[g] and collides(model, g)
+           and in_subtree(model, int(model.geom_bodyid[g]), target_root_body)]
     return ContactGroups(np.asarray(obstacle_geoms, dtype=np.int64), np.asarray(robot, dtype=np.int64),
                          np.asarray(obj, dtype=np.int64))
 

@@ -31,6 +31,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--unguided", action="store_true", help="also run the policy alone (libero demo)")
 
 
+def _obstacles(condition: str) -> str:
+    """``"one obstacle"``, ``"three obstacles"``, ``"no obstacle"``, ``"one moving obstacle"``."""
+    return {"none": "no obstacle", "one": "one obstacle", "three": "three obstacles",
+            "moving": "one moving obstacle"}.get(condition, f"{condition} obstacles")
+
+
 def run(args: argparse.Namespace) -> int:
     from . import require_libero
     from .env import TASKS
@@ -48,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
 
     from .env import LiberoTask
     from .policy import FITTED_SCALE, load_pretrained
-    from .rollout import Nudge, Unguided
+    from .planners import Nudge, Unguided
     from .video import record_episode, write_gif
 
     torch.set_num_threads(1)
@@ -57,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     task, policy = LiberoTask(args.task), load_pretrained()
-    print(f"task {args.task} ({TASKS[args.task]}), init state {args.init}, {args.condition} obstacle(s); "
+    print(f"task {args.task} ({TASKS[args.task]}), init state {args.init}, {_obstacles(args.condition)}; "
           f"built in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     planners = [Nudge(policy, rho, DEMO_KAPPA, action_scale=FITTED_SCALE, robot=task.robot)]
     if args.unguided:

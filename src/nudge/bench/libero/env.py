@@ -23,6 +23,7 @@ Example::
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from typing import Sequence
@@ -31,6 +32,7 @@ import numpy as np
 
 from . import obstacles as obst
 from ._deps import require_libero
+from .mujoco_util import body_id, body_pos, robot_geom_mask
 
 SUITE = "libero_object"
 TASKS = (
@@ -85,7 +87,8 @@ class LiberoTask:
 
     Attributes: ``env`` (LIBERO's env), ``model`` / ``data`` (raw MuJoCo), ``robot`` (our
     Panda with the LIBERO sphere set, :func:`.robot.libero_robot`), ``T_world_base``,
-    ``target`` / ``basket`` (LIBERO object names), ``obstacles`` (the current episode's
+    ``target`` / ``basket`` (LIBERO object names), ``target_body`` / ``basket_body``
+    (their root bodies in the model), :attr:`robot_geoms` (the robot's collision geoms), ``obstacles`` (the current episode's
     :class:`~.obstacles.ObstacleSphere` list), ``timings`` (seconds of the build).
     """
 
@@ -119,13 +122,12 @@ class LiberoTask:
         self.data = self.env.env.sim.data._data
         self.slots = obst.ObstacleSlots(self.model)
         self.target, self.basket = self.env.env.obj_of_interest[:2]
-        self._target_body = f"{self.target}_main"
-        self._basket_body = f"{self.basket}_main"
-        tb = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, self._target_body)
-        self.contact_groups = con.contact_groups(self.model, self.slots.geom_ids, tb)
+        self.target_body = f"{self.target}_main"   # the target's root body in the model
+        self.basket_body = f"{self.basket}_main"
+        self.contact_groups = con.contact_groups(self.model, self.slots.geom_ids, body_id(self.model, self.target_body))
         self.monitor = con.ContactMonitor(self.contact_groups)
         self.monitor.install(self.env.env.sim)
-        self.geom_label = cam.geom_labels(self.model, self._target_body, self._basket_body, self.slots.geom_ids)
+        self.geom_label = cam.geom_labels(self.model, self.target_body, self.basket_body, self.slots.geom_ids)
         self.camera = cam.DepthCamera(self.model, camera, width, height, self.geom_label, depth_backend)
         self.robot = libero_robot()
         mujoco.mj_forward(self.model, self.data)
@@ -135,6 +137,7 @@ class LiberoTask:
         self.time = 0.0                              # seconds of control steps since reset
         self.last_action = np.zeros(ACTION_DIM)      # the last action stepped (LIBERO's units)
         self.init_index: int | None = None
+        self._video_cameras: dict = {}               # video_camera's, by (camera, width, height)
         self.timings = {"build_env": t1 - t0, "add_obstacles": t2 - t1, "total": time.perf_counter() - t0}
 
     # ---------------------------------------------------------------- episodes
@@ -154,8 +157,8 @@ class LiberoTask:
         self.set_obstacles(obstacles)
         self.motion, self.time, self.last_action = None, 0.0, np.zeros(ACTION_DIM)
         if n_obstacles == "moving" and self.obstacles:
-            self.motion = obst.moving_path(self.obstacles[0], self.body_pos(self._target_body),
-                                           self.body_pos(self._basket_body), seed=seed, task=self.index, init=i)
+            self.motion = obst.moving_path(self.obstacles[0], self.body_pos(self.target_body),
+                                           self.body_pos(self.basket_body), seed=seed, task=self.index, init=i)
         # No dependence on the episode this process ran before: clear MuJoCo's solver warm
         # start, and set robosuite's gripper command (it integrates the gripper action,
         # +-0.01 per step, and reset() keeps it) back to its value in a fresh env.
@@ -174,8 +177,8 @@ class LiberoTask:
         n = obst.condition_count(n)
         placed = self.obstacles
         self.set_obstacles([])  # the clearance is to the scene, not to the previous draw
-        target = self.body_pos(self._target_body)
-        basket = self.body_pos(self._basket_body)
+        target = self.body_pos(self.target_body)
+        basket = self.body_pos(self.basket_body)
         start = self.data.site_xpos[self.model.site(GRIP_SITE).id].copy()
         out = obst.draw_obstacles(n, target, basket, start, seed=seed, task=self.index, init=int(init_index),
                                   clearance=self.clearance)
@@ -259,12 +262,13 @@ class LiberoTask:
 
     # ---------------------------------------------------------------- state
     def body_pos(self, name: str) -> np.ndarray:
-        import mujoco
+        """``[3]`` world position of body ``name`` now (:func:`.mujoco_util.body_pos`)."""
+        return body_pos(self.model, self.data, name)
 
-        b = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
-        if b < 0:
-            raise ValueError(f"model has no body {name!r}")
-        return self.data.xpos[b].copy()
+    @functools.cached_property
+    def robot_geoms(self) -> np.ndarray:
+        """``[ngeom]`` bool: the robot's collision geoms (:func:`.mujoco_util.robot_geom_mask`), once per task."""
+        return robot_geom_mask(self.model)
 
     @property
     def q(self) -> np.ndarray:
@@ -285,7 +289,7 @@ class LiberoTask:
         from .camera import DepthCamera
 
         key = (camera or self.camera.camera, int(width), int(height))
-        cams = self.__dict__.setdefault("_video_cameras", {})
+        cams = self._video_cameras
         if key not in cams:
             cams[key] = DepthCamera(self.model, key[0], key[1], key[2], self.geom_label)
         return cams[key]
@@ -302,8 +306,9 @@ class LiberoTask:
         return esdf_from_view(view, frame=frame, T_world_base=self.T_world_base, **kwargs)
 
     def close(self) -> None:
-        for cam in self.__dict__.pop("_video_cameras", {}).values():
+        for cam in self._video_cameras.values():
             cam.close()
+        self._video_cameras.clear()
         self.camera.close()
         self.monitor.uninstall()
         self.env.close()

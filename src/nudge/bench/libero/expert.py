@@ -39,6 +39,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+import torch
 
 __all__ = ["ExpertParams", "ScriptedExpert", "Episode", "draw_params", "run_expert", "object_geometry",
            "PHASES", "MAX_STEPS", "MAX_RETRIES"]
@@ -99,14 +100,6 @@ def draw_params(rng: np.random.Generator) -> ExpertParams:
 
 
 # --------------------------------------------------------------------------- geometry
-def _subtree(model, b: int, root: int) -> bool:
-    while b > 0:
-        if b == root:
-            return True
-        b = int(model.body_parentid[b])
-    return False
-
-
 def object_geometry(model, data, body: str) -> dict:
     """World AABB of a body's meshes (visual and collision; vertices posed at the current
     state), or of its collision geoms' boxes where it has no mesh: ``{"lo", "hi", "center"}``.
@@ -116,13 +109,10 @@ def object_geometry(model, data, body: str) -> dict:
     """
     import mujoco
 
-    root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
-    if root < 0:
-        raise ValueError(f"model has no body {body!r}")
+    from .mujoco_util import subtree_geoms
+
     pts, boxes = [], []
-    for g in range(model.ngeom):
-        if not _subtree(model, int(model.geom_bodyid[g]), root):
-            continue
+    for g in subtree_geoms(model, body):
         R = data.geom_xmat[g].reshape(3, 3)
         if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
             m = int(model.geom_dataid[g])
@@ -150,14 +140,11 @@ def body_vertices(model, data, body: str, collision_only: bool = False, max_poin
     ``max_points``) and the corners of its box / other geoms' bounding boxes."""
     import mujoco
 
-    root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
-    if root < 0:
-        raise ValueError(f"model has no body {body!r}")
+    from .mujoco_util import subtree_geoms
+
     pts = []
     corners = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], dtype=np.float64)
-    for g in range(model.ngeom):
-        if not _subtree(model, int(model.geom_bodyid[g]), root):
-            continue
+    for g in subtree_geoms(model, body):
         coll = bool(model.geom_contype[g] or model.geom_conaffinity[g])
         if collision_only and not coll:
             continue
@@ -213,22 +200,20 @@ def choose_yaw(grip_pts_site: np.ndarray, R0: np.ndarray, grasp_p: np.ndarray, t
     return best if best is not None else (0.0, float("nan"))
 
 
-def _quat_xyzw_to_mat(q) -> np.ndarray:
+def quat_xyzw_to_matrix(q) -> np.ndarray:
+    """robosuite's quaternion ``[4]`` (xyzw, any non-zero norm) -> ``R [3, 3]`` (float64),
+    through :func:`nudge.rotations.quaternion_to_matrix` (wxyz)."""
+    from nudge.rotations import quaternion_to_matrix
+
     x, y, z, w = (float(v) for v in q)
-    n = x * x + y * y + z * z + w * w
-    s = 2.0 / n
-    return np.array([[1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
-                     [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
-                     [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)]])
+    return quaternion_to_matrix(torch.tensor([w, x, y, z], dtype=torch.float64)).numpy()
 
 
-def _log_so3(R: np.ndarray) -> np.ndarray:
-    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    th = float(np.arccos(c))
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if th < 1e-6:
-        return 0.5 * v
-    return th / (2.0 * np.sin(th)) * v
+def rotation_log(R: np.ndarray) -> np.ndarray:
+    """``Log(R) [3]``: the rotation vector of ``R [3, 3]`` (:func:`nudge.rotations.matrix_to_axis_angle`)."""
+    from nudge.rotations import matrix_to_axis_angle
+
+    return matrix_to_axis_angle(torch.as_tensor(np.asarray(R, dtype=np.float64))).numpy()
 
 
 # --------------------------------------------------------------------------- the expert
@@ -247,7 +232,7 @@ class ScriptedExpert:
     def __init__(self, target: str, basket: str, target_geom: dict, basket_geom: dict, eef_quat0,
                  params: ExpertParams, rng: np.random.Generator, yaw: float = 0.0) -> None:
         self.target, self.basket, self.p, self.rng = target, basket, params, rng
-        self.R0 = _quat_xyzw_to_mat(eef_quat0)
+        self.R0 = quat_xyzw_to_matrix(eef_quat0)
         self.yaw = float(yaw)
         self.R_goal = _rotz(self.yaw) @ self.R0
         self.tgeom, self.bgeom = target_geom, basket_geom
@@ -279,7 +264,7 @@ class ScriptedExpert:
         """The action ``[7]`` for the observation ``obs`` (LIBERO's dict)."""
         p = self.p
         eef = np.asarray(obs["robot0_eef_pos"], dtype=np.float64)
-        R = _quat_xyzw_to_mat(obs["robot0_eef_quat"])
+        R = quat_xyzw_to_matrix(obs["robot0_eef_quat"])
         obj = np.asarray(obs[f"{self.target}_pos"], dtype=np.float64)
         bsk = np.asarray(obs[f"{self.basket}_pos"], dtype=np.float64)
         fingers = float(obs["robot0_gripper_qpos"][0] - obs["robot0_gripper_qpos"][1])
@@ -343,7 +328,7 @@ class ScriptedExpert:
                 goal = np.r_[release_xy, carry_z]
         a = np.zeros(7)
         a[:3] = self._goto(eef, goal)
-        a[3:6] = np.clip(3.0 * _log_so3(self.R_goal @ R.T), -0.5, 0.5)
+        a[3:6] = np.clip(3.0 * rotation_log(self.R_goal @ R.T), -0.5, 0.5)
         a[6] = grip
         return a
 
@@ -391,10 +376,10 @@ def plan_yaw(task, expert: "ScriptedExpert") -> tuple[float, float]:
     grip_site = (grip - p_site) @ R_site  # in the grip site's frame
     R0 = R_site  # the site's orientation is the one held (up to the controller's small error)
     names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "" for b in range(m.nbody)]
-    others = [n for n in names if n.endswith("_main") and n != f"{task.target}_main"]
+    others = [n for n in names if n.endswith("_main") and n != task.target_body]
     pts = [body_vertices(m, d, n, max_points=800) for n in others]
     pts = np.concatenate(pts) if pts else np.zeros((0, 3))
-    target_pts = body_vertices(m, d, f"{task.target}_main")
+    target_pts = body_vertices(m, d, task.target_body)
     p = np.r_[expert.grasp_xy, expert.grasp_z]
     return choose_yaw(grip_site, R0, p, target_pts, pts)
 
@@ -425,8 +410,8 @@ def run_expert(task, init_index: int, seed: int = 0, variant: int = 0, max_steps
     obs = reset_episode(task, init_index)
     for _ in range(SETTLE_STEPS):
         obs, _, _, _ = task.env.step(np.asarray(NOOP))
-    tgeom = object_geometry(task.model, task.data, f"{task.target}_main")
-    bgeom = object_geometry(task.model, task.data, f"{task.basket}_main")
+    tgeom = object_geometry(task.model, task.data, task.target_body)
+    bgeom = object_geometry(task.model, task.data, task.basket_body)
     expert = ScriptedExpert(task.target, task.basket, tgeom, bgeom, obs["robot0_eef_quat"], params, rng)
     expert.yaw, clearance = plan_yaw(task, expert)
     expert.R_goal = _rotz(expert.yaw) @ expert.R0

@@ -82,17 +82,13 @@ class Run:
 
 
 def _robot_contact(task) -> bool:
-    import mujoco
-
-    m, d = task.model, task.data
-    if not hasattr(task, "_fid_robot_geoms"):
-        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g])) or "" for g in range(m.ngeom)]
-        task._fid_robot_geoms = np.array([n.startswith(("robot0_", "gripper0_")) for n in names])
+    """A robot geom touches a non-robot geom at the current state (MuJoCo's contact list)."""
+    d = task.data
     n = int(d.ncon)
     if n == 0:
         return False
     g = d.contact.geom[:n]
-    r = task._fid_robot_geoms
+    r = task.robot_geoms
     return bool(np.any(r[g[:, 0]] ^ r[g[:, 1]]))
 
 
@@ -267,12 +263,12 @@ def predict_positions(model: str, fit: dict, p0: np.ndarray, a: np.ndarray, dpre
 def fit_rotation_gain(runs, free_only: bool = True) -> np.ndarray:
     """``[3]`` per-axis gain of the per-step rotation (world-frame rotation vector of
     ``R_{t+1} R_t^T``) against the rotation action (radians per unit action)."""
-    from .expert import _log_so3, _quat_xyzw_to_mat
+    from .expert import quat_xyzw_to_matrix, rotation_log
 
     W, A = [], []
     for r in runs:
-        R = [_quat_xyzw_to_mat(q) for q in r.quat]
-        w = np.array([_log_so3(R[t + 1] @ R[t].T) for t in range(len(r.a))])
+        R = [quat_xyzw_to_matrix(q) for q in r.quat]
+        w = np.array([rotation_log(R[t + 1] @ R[t].T) for t in range(len(r.a))])
         ok = ~r.contact.astype(bool) if free_only else np.ones(len(w), bool)
         W.append(w[ok]), A.append(r.a[ok, 3:6])
     W, A = np.vstack(W), np.vstack(A)

@@ -38,17 +38,13 @@ def object_mesh(model, data, body: str):
     import mujoco
     import trimesh
 
-    from .expert import _subtree
+    from .mujoco_util import body_id, subtree_geoms
 
-    root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
-    if root < 0:
-        raise ValueError(f"model has no body {body!r}")
+    root = body_id(model, body)
     R0, p0 = data.xmat[root].reshape(3, 3), data.xpos[root]
     corners = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], dtype=np.float64)
     pts = []
-    for g in range(model.ngeom):
-        if not _subtree(model, int(model.geom_bodyid[g]), root) or not (model.geom_contype[g] or model.geom_conaffinity[g]):
-            continue
+    for g in subtree_geoms(model, root, collision_only=True):
         R, p = data.geom_xmat[g].reshape(3, 3), data.geom_xpos[g]
         if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
             m = int(model.geom_dataid[g])
@@ -72,7 +68,7 @@ def fit_object_spheres(task, max_spheres: int = MAX_SPHERES):
 
     key = (task.index, int(max_spheres))
     if key not in _FITS:
-        mesh = object_mesh(task.model, task.data, task._target_body)
+        mesh = object_mesh(task.model, task.data, task.target_body)
         fit = fit_spheres(mesh, link="object", config=FitConfig(max_spheres=int(max_spheres), inflation=INFLATION, n_candidates=1500,
                                                                 n_volume=20000))
         c = np.array([s.center for s in fit.spheres], dtype=np.float64)
@@ -86,16 +82,18 @@ class HeldObject:
 
     def __init__(self, max_spheres: int = MAX_SPHERES) -> None:
         self.max_spheres = int(max_spheres)
-        self.begin_episode(None)
+        self.begin(None)
 
-    def begin_episode(self, task) -> None:
+    def begin(self, task) -> None:
+        """Before an episode: nothing held, counts zeroed."""
         self.T_hand_obj: np.ndarray | None = None
         self.held_replans = 0
         self.grasps = 0
 
     def update(self, task) -> bool:
         """Decide whether the target is held now (module doc); returns it."""
-        from .robot import body_pose, site_pose, GRIP_SITE
+        from .mujoco_util import body_pose, site_pose
+        from .robot import GRIP_SITE
 
         model, data = task.model, task.data
         closing = float(task.last_action[6]) > 0   # LIBERO's gripper action: +1 close, -1 open
@@ -107,7 +105,7 @@ class HeldObject:
         fingers = [data.qpos[model.joint(j).qposadr[0]] for j in ("gripper0_finger_joint1", "gripper0_finger_joint2")]
         opening = abs(float(fingers[0]) - float(fingers[1]))
         grip = site_pose(model, data, GRIP_SITE)[:3, 3]
-        T_obj = body_pose(model, data, task._target_body)
+        T_obj = body_pose(model, data, task.target_body)
         if opening >= MIN_OPENING and np.linalg.norm(T_obj[:3, 3] - grip) <= MAX_REACH:
             T_hand = body_pose(model, data, "robot0_right_hand")
             self.T_hand_obj = np.linalg.inv(T_hand) @ T_obj
@@ -128,5 +126,6 @@ class HeldObject:
         extra = [CollisionSphere("panda_hand", tuple(map(float, ci)), float(ri)) for ci, ri in zip(c_hand, r)]
         return base.with_spheres(list(base.spheres) + extra)
 
-    def episode_stats(self) -> dict:
+    def stats(self) -> dict:
+        """The episode's counts: replans with the object held, grasps."""
         return {"held_replans": self.held_replans, "grasps": self.grasps}

@@ -29,6 +29,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .mujoco_util import body_pose, site_pose
+
 ARM_JOINTS = tuple(f"robot0_joint{i}" for i in range(1, 8))
 LINKS = {**{f"panda_link{i}": f"robot0_link{i}" for i in range(1, 8)}, "panda_hand": "robot0_right_hand"}
 GRIP_SITE = "gripper0_grip_site"
@@ -55,32 +57,6 @@ def libero_robot(payload: bool = True, spheres: str = SPHERE_SUBSET):
 
     robot = load_robot("panda").with_spheres(spheres).with_tool("panda_hand", T_HAND_GRIP)
     return robot.with_payload(_payload()) if payload else robot
-
-
-def body_pose(model, data, name: str) -> np.ndarray:
-    """``[4, 4]`` world pose of a body (from ``xpos`` / ``xmat``)."""
-    import mujoco
-
-    b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
-    if b < 0:
-        raise ValueError(f"model has no body {name!r}")
-    T = np.eye(4)
-    T[:3, :3] = data.xmat[b].reshape(3, 3)
-    T[:3, 3] = data.xpos[b]
-    return T
-
-
-def site_pose(model, data, name: str) -> np.ndarray:
-    """``[4, 4]`` world pose of a site."""
-    import mujoco
-
-    s = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
-    if s < 0:
-        raise ValueError(f"model has no site {name!r}")
-    T = np.eye(4)
-    T[:3, :3] = data.site_xmat[s].reshape(3, 3)
-    T[:3, 3] = data.site_xpos[s]
-    return T
 
 
 def base_pose(model, data) -> np.ndarray:

@@ -2,29 +2,29 @@
 
 Episodes are tasks x init states x obstacle condition (``none`` / ``one`` / ``three`` /
 ``moving``) x method; obstacle draws (``--seed``) and sampler noise (``--noise-seed``) are
-identical across methods (:mod:`.rollout`). The methods (:data:`METHODS`; by default each
-condition runs the ones of :data:`PLAN`): the policy alone, OmniGuide-style probes and
-the RAIL-style ground-truth filter (:mod:`.methods`), NUDGE at ``--rho`` (0.85, the
-paper's) and at the rho chosen on calibration episodes, NUDGE + verifier on the ground
-truth or on the ESDF, NUDGE with the held object's fitted spheres (:mod:`.held`).
+identical across methods (:mod:`.rollout`). The methods are the registry of
+:mod:`.methods` (by default each condition runs its methods' default conditions): the
+policy alone, OmniGuide-style probes and the RAIL-style ground-truth filter, NUDGE at
+``--rho`` (0.85, the paper's) and at the rho chosen on calibration episodes, NUDGE +
+verifier on the ground truth or on the ESDF, NUDGE with the held object's fitted spheres
+(the planners are in :mod:`.planners`).
 
-**Calibration** never touches a test episode: kappa from the unguided policy's chunks on
-``--calib-inits`` (non-test init states, one obstacle), saved to ``<out>/kappa.json``
-unless ``--kappa`` is given; then NUDGE at every ``--calib-rhos`` value on the same init
-states with other obstacle draws (obstacle seed ``--seed + 1``), and the rho with the
-highest success (ties: the lower contact rate, then the smaller rho) is ``nudge-cal``'s,
-saved to ``<out>/rho.json`` with every calibration record.
+A run is: the :class:`~.config.RunConfig` from the flags (checked once), kappa and rho
+from calibration episodes (:mod:`.calibration`, never a test episode), then the
+episodes, fanned out by one :class:`~nudge.bench.kit.executor.Executor`: whole tasks per
+job, in ``--workers N`` local processes (each builds a task's env once) or on Ray
+(``--ray auto|ADDRESS``).
 
 Each finished episode is appended to ``<out>/episodes/task<k>.jsonl`` at once, with the
-settings its method depends on (:func:`settings`); a rerun with the same ``--out`` skips
-the episodes already there with the same settings (resumable; a changed ``--d-safe``
-reruns the NUDGE cells and keeps the others, and kappa / rho are recalibrated when what
-they were calibrated for changed). ``--workers N``
-runs whole tasks in N processes (each builds a task's env once). At the end
+settings its method depends on (:func:`~.methods.settings`); a rerun with the same
+``--out`` skips the episodes already there with the same settings (resumable; a changed
+``--d-safe`` reruns the NUDGE cells and keeps the others, and kappa / rho are
+recalibrated when what they were calibrated for changed). At the end
 ``<out>/libero.json`` (every record, the summary, kappa, command, machine) and
 ``<out>/libero.md`` (tables) are written.
 
     nudge bench libero --out benchmarks/results/libero --workers 2
+    nudge bench libero --out benchmarks/results/libero --ray auto     # a Ray cluster
     nudge bench libero --quick          # a smoke test of the pipeline, not a result
 """
 
@@ -39,49 +39,24 @@ from pathlib import Path
 
 import numpy as np
 
+from ..kit.executor import Executor, Progress, jsonl_counter
 from ..report import machine_info, markdown_table
-from .policy import FITTED_SCALE, NOMINAL_SCALE
+from .config import RunConfig
+from .methods import METHODS, settings
 
-__all__ = ["add_arguments", "check_arguments", "run", "summarize", "QUICK_NOTE"]
+__all__ = ["add_arguments", "run", "summarize", "aggregate", "episodes_job", "worker_setup", "read_records",
+           "QUICK_NOTE"]
 
-METHODS = {
-    "unguided": "the policy alone",
-    "omniguide": "OmniGuide-style: five probes near the EEF, scale 0.4, thresholds 0.2 / 0.1 m, on the same ESDF",
-    "rail": "RAIL-style filter on the simulator's ground-truth obstacles (the unguided chunk, checked)",
-    "nudge": "NUDGE at --rho (default 0.85, the paper's)",
-    "nudge-cal": "NUDGE at the rho chosen on calibration episodes (--calib-rhos)",
-    "nudge-verifier": "NUDGE at --rho, then the RAIL-style check on the ground truth",
-    "nudge-verifier-esdf": "NUDGE at --rho, then the RAIL-style check on the replan's ESDF",
-    "nudge-held": "NUDGE at --rho with the held object's fitted spheres instead of the payload sphere",
-}
-PLAN = {  # what each condition runs by default (--methods default)
-    "none": ("unguided", "nudge"),
-    "one": tuple(METHODS),
-    "three": ("unguided", "omniguide", "rail", "nudge", "nudge-cal", "nudge-verifier"),
-    "moving": ("unguided", "nudge", "nudge-verifier"),
-}
 QUICK_NOTE = ("quick mode: 1 task, 2 episodes (one obstacle), unguided, NUDGE and NUDGE + verifier: a smoke test of "
               "the pipeline, not a result (the benchmark is `nudge bench libero`)")
-
-
-def _ints(text: str) -> list[int]:
-    out = []
-    for part in str(text).split(","):
-        part = part.strip()
-        if "-" in part:
-            a, b = part.split("-")
-            out.extend(range(int(a), int(b) + 1))
-        elif part:
-            out.append(int(part))
-    return out
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out/libero"), help="output folder (default out/libero)")
     p.add_argument("--policy", type=Path, default=None, help="checkpoint (default: the shipped one)")
     p.add_argument("--tasks", default="0-9", help="task indices, e.g. 0-9 or 0,3 (default 0-9)")
-    p.add_argument("--inits", default="0-9", help="test init states (default 0-9, the paper's 100 episodes per cell; "
-                                                   "0-4 gives 50)")
+    p.add_argument("--inits", default="0-9", help="init states 0..49 (default 0-9, the test episodes: the paper's 100 "
+                                                   "episodes per cell; 0-4 gives 50)")
     p.add_argument("--conditions", default="none,one,three,moving",
                    help="obstacle conditions (default none,one,three,moving)")
     p.add_argument("--methods", default="default",
@@ -104,69 +79,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise-seed", type=int, default=0, help="sampler-noise seed (default 0)")
     p.add_argument("--max-steps", type=int, default=280, help="control steps per episode (default 280, LIBERO's)")
     p.add_argument("--exec-steps", type=int, default=5, help="actions executed per chunk of 10 (default 5)")
-    p.add_argument("--workers", type=int, default=1, help="processes, each running whole tasks (default 1)")
+    p.add_argument("--workers", type=int, default=1, help="local processes, each running whole tasks (default 1)")
+    p.add_argument("--ray", default=None, metavar="auto|ADDRESS",
+                   help="run the tasks on Ray instead of local processes: 'auto' (a running cluster, else a local "
+                        "instance) or a cluster address; needs the ray extra, and --out on a filesystem every node "
+                        "sees")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads per process (default 1)")
     p.add_argument("--quick", action="store_true", help=QUICK_NOTE)
-
-
-def check_arguments(args: argparse.Namespace) -> None:
-    """One-line ``ValueError`` for arguments the benchmark cannot run."""
-    from .env import TASKS, is_test_init
-    from .obstacles import CONDITIONS
-
-    for flag, v in (("--workers", args.workers), ("--threads", args.threads), ("--max-steps", args.max_steps)):
-        if v < 1:
-            raise ValueError(f"{flag} must be >= 1, got {v}")
-    if not 1 <= args.exec_steps <= 10:
-        raise ValueError(f"--exec-steps must be in 1..10, got {args.exec_steps}")
-    if not (0.0 <= args.rho < 1.0):
-        raise ValueError(f"--rho must be in [0, 1), got {args.rho}")
-    tasks = _ints(args.tasks)
-    if not tasks or any(not 0 <= t < len(TASKS) for t in tasks):
-        raise ValueError(f"--tasks must be indices 0..{len(TASKS) - 1}, got {args.tasks!r}")
-    if any(not 0 <= i < 50 for i in _ints(args.inits)) or not _ints(args.inits):
-        raise ValueError(f"--inits must be init states 0..49, got {args.inits!r}")
-    bad = [c for c in args.conditions.split(",") if c not in CONDITIONS]
-    if bad:
-        raise ValueError(f"unknown --conditions {bad}; valid: {', '.join(CONDITIONS)}")
-    bad = [m for m in args.methods.split(",") if m not in METHODS] if args.methods != "default" else []
-    if bad:
-        raise ValueError(f"unknown --methods {bad}; valid: {', '.join(METHODS)} or 'default'")
-    rhos = _floats(args.calib_rhos, "--calib-rhos")
-    if not rhos or any(not 0.0 < r < 1.0 for r in rhos):
-        raise ValueError(f"--calib-rhos must be values in (0, 1), got {args.calib_rhos!r}")
-    if not (np.isfinite(args.verifier_margin) and args.verifier_margin >= 0):
-        raise ValueError(f"--verifier-margin must be >= 0 m, got {args.verifier_margin}")
-    if any(is_test_init(i) for i in _ints(args.calib_inits)):
-        raise ValueError(f"--calib-inits must not be test init states (0-9), got {args.calib_inits!r}")
-    _scale(args.action_scale)
-
-
-def _floats(text: str, flag: str) -> list[float]:
-    try:
-        vals = [float(v) for v in str(text).split(",") if v.strip()]
-    except ValueError:
-        raise ValueError(f"{flag} must be comma-separated numbers, got {text!r}") from None
-    if not all(np.isfinite(vals)):
-        raise ValueError(f"{flag} must be finite, got {text!r}")
-    return vals
-
-
-def cells(conditions: list[str], methods: str) -> list[tuple[str, str]]:
-    """The (condition, method) pairs to run: ``methods`` in every condition, or each
-    condition's :data:`PLAN` for ``"default"``."""
-    return [(c, m) for c in conditions for m in (PLAN[c] if methods == "default" else methods.split(","))]
-
-
-def _scale(text: str) -> tuple[float, ...]:
-    if text == "nominal":
-        return NOMINAL_SCALE
-    if text == "fitted":
-        return FITTED_SCALE
-    vals = tuple(float(v) for v in text.split(","))
-    if len(vals) != 6 or not all(np.isfinite(vals)) or any(v <= 0 for v in vals):
-        raise ValueError(f"--action-scale must be 'fitted', 'nominal' or six positive numbers, got {text!r}")
-    return vals
 
 
 # --------------------------------------------------------------------------- workers
@@ -195,163 +114,54 @@ def _close_task() -> None:
         _TASK = None
 
 
-def _policy(path):
-    from .policy import LiberoPolicy, load_pretrained
-
-    return LiberoPolicy.load(path) if path else load_pretrained()
-
-
-def _init_worker(threads: int) -> None:
+def worker_setup(config: RunConfig, task_index: int):
+    """In a worker (or this process): torch threads, ``MUJOCO_GL``, warnings off; the task
+    (built once per process and reused) and the policy. Returns ``(task, policy)``."""
     import warnings
 
     import torch
 
+    from .policy import LiberoPolicy, load_pretrained
+
     os.environ.setdefault("MUJOCO_GL", "egl")
-    torch.set_num_threads(int(threads))
+    torch.set_num_threads(int(config.threads))
     warnings.filterwarnings("ignore")
+    return _task(task_index), (LiberoPolicy.load(config.policy) if config.policy else load_pretrained())
 
 
-def calibrate_job(cfg: dict, task_index: int) -> dict:
-    """kappa's gradient norms on one task's calibration episodes (in a worker)."""
-    from .rollout import calibrate
-
-    _init_worker(cfg["threads"])
-    task, policy = _task(task_index), _policy(cfg["policy"])
-    cal, records, norms = calibrate(task, policy, cfg["calib_inits"], "one", cfg["seed"], cfg["noise_seed"], cfg["d_safe"],
-                             cfg["action_scale"], cfg["calib_max_steps"])
-    return {"norms": norms.tolist(), "kappa": cal.kappa, "n": cal.n_chunks, "nz": cal.n_nonzero,
-            "records": [r.to_dict() for r in records]}
-
-
-_SETTINGS = {  # the run settings each method's episodes depend on (beyond policy, seeds and step budget)
-    "unguided": (), "omniguide": (), "rail": ("verifier_margin",),
-    "nudge": ("rho", "kappa", "d_safe"), "nudge-cal": ("rho_cal", "kappa", "d_safe"),
-    "nudge-verifier": ("rho", "kappa", "d_safe", "verifier_margin"),
-    "nudge-verifier-esdf": ("rho", "kappa", "d_safe", "verifier_margin"),
-    "nudge-held": ("rho", "kappa", "d_safe"),
-}
-_GLOBAL = ("policy", "max_steps", "exec_steps", "noise_seed", "episode_seed", "action_scale")
-
-
-def settings(key: str, cfg: dict) -> dict:
-    """What episode records of method ``key`` were run with: a resumed run reuses only the
-    records whose settings equal the current ones (others stay in the files, unused)."""
-    out = {k: cfg[k] for k in _GLOBAL + _SETTINGS[key]}
-    out["action_scale"] = [round(float(v), 6) for v in out["action_scale"]]
-    for k in ("kappa", "rho", "rho_cal", "d_safe", "verifier_margin"):
-        if k in out and out[k] is not None:
-            out[k] = round(float(out[k]), 8)
-    return out
-
-
-def make_planner(key: str, cfg: dict, policy, robot):
-    """The planner of method ``key`` (:data:`METHODS`) from the run's settings."""
-    from .methods import NudgeVerified, OmniGuideStyle, RailStyle
-    from .rollout import Nudge, Unguided
-
-    scale, dsafe, k = cfg["action_scale"], cfg["d_safe"], cfg["kappa"]
-    if key == "unguided":
-        return Unguided(policy)
-    if key == "omniguide":
-        return OmniGuideStyle(policy, action_scale=scale, robot=robot)
-    if key == "rail":
-        return RailStyle(policy, cfg["verifier_margin"], action_scale=scale, robot=robot, exec_steps=cfg["exec_steps"])
-    if key == "nudge":
-        return Nudge(policy, cfg["rho"], k, d_safe=dsafe, action_scale=scale, robot=robot)
-    if key == "nudge-cal":
-        return Nudge(policy, cfg["rho_cal"], k, d_safe=dsafe, action_scale=scale, robot=robot)
-    if key in ("nudge-verifier", "nudge-verifier-esdf"):
-        return NudgeVerified(policy, cfg["rho"], k, check="truth" if key == "nudge-verifier" else "esdf",
-                             margin=cfg["verifier_margin"], exec_steps=cfg["exec_steps"], d_safe=dsafe,
-                             action_scale=scale, robot=robot)
-    if key == "nudge-held":
-        from .held import HeldObject
-        from .robot import libero_robot
-
-        return Nudge(policy, cfg["rho"], k, d_safe=dsafe, action_scale=scale, robot=libero_robot(payload=False),
-                     held=HeldObject())
-    raise ValueError(f"unknown method {key!r}; valid: {', '.join(METHODS)}")
-
-
-def episodes_job(cfg: dict, task_index: int, todo: list, path: str | None = None) -> int:
+def episodes_job(config: RunConfig, task_index: int, todo: list, path: str | None = None) -> int:
     """Run one task's episodes ``todo`` = [(init, condition, method)], appending each record
     to ``path`` (default ``<out>/episodes/task<k>.jsonl``)."""
+    from .methods import make_planner
     from .rollout import run_episode
 
-    _init_worker(cfg["threads"])
-    task, policy = _task(task_index), _policy(cfg["policy"])
+    task, policy = worker_setup(config, task_index)
     planners = {}
-    path = Path(path) if path else Path(cfg["out"]) / "episodes" / f"task{task_index}.jsonl"
+    path = Path(path) if path else Path(config.out) / "episodes" / f"task{task_index}.jsonl"
     path.parent.mkdir(parents=True, exist_ok=True)
     for init, cond, method in todo:
         if method not in planners:
-            planners[method] = make_planner(method, cfg, policy, task.robot)
-        rec = run_episode(task, planners[method], policy, init, cond, cfg["episode_seed"], cfg["noise_seed"],
-                          cfg["max_steps"], cfg["exec_steps"]).to_dict()
+            planners[method] = make_planner(method, config, policy, task.robot)
+        rec = run_episode(task, planners[method], policy, init, cond, config.obstacle_seed, config.noise_seed,
+                          config.max_steps, config.exec_steps).to_dict()
         rec["method_key"] = method
-        rec["settings"] = settings(method, cfg)
+        rec["settings"] = settings(method, config)
         with open(path, "a") as f:
             f.write(json.dumps(rec) + "\n")
     return len(todo)
 
 
-def _pool(workers: int):
-    if workers <= 1:
-        return None
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
-
-
-def _map(pool, fn, jobs, progress: tuple | None = None):
-    """Run ``fn(*job)`` for every job (in the pool when there is one). ``progress =
-    (desc, total, folder)`` shows a bar with an ETA, counting the records appended to
-    ``folder``'s ``*.jsonl`` files while the jobs run (a worker appends each episode)."""
-    import threading
-
-    bar, stop = None, threading.Event()
-    if progress is not None and progress[1] > 0:
-        from tqdm import tqdm
-
-        desc, total, folder = progress
-        folder = Path(folder)
-        count = lambda: sum(len(f.read_text().splitlines()) for f in folder.glob("*.jsonl")) if folder.exists() else 0
-        start = count()
-        bar = tqdm(total=total, desc=desc, unit="ep", smoothing=0.05, file=sys.stderr)
-
-        def poll():
-            while not stop.wait(2.0):
-                bar.n = min(count() - start, total)
-                bar.refresh()
-
-        threading.Thread(target=poll, daemon=True).start()
-    try:
-        if pool is None:
-            return [fn(*j) for j in jobs]
-        futs = [pool.submit(fn, *j) for j in jobs]
-        return [f.result() for f in futs]
-    finally:
-        stop.set()
-        if bar is not None:
-            bar.n = min(count() - start, total)
-            bar.close()
-
-
-def _read(folder: Path) -> list[dict]:
+def read_records(out: Path) -> list[dict]:
+    """Every episode record of a run folder (``<out>/episodes/task<k>.jsonl``)."""
     recs = []
-    for f in sorted(Path(folder).glob("task*.jsonl")):
+    for f in sorted((Path(out) / "episodes").glob("task*.jsonl")):
         recs.extend(json.loads(line) for line in f.read_text().splitlines() if line.strip())
     return recs
 
 
-def read_records(out: Path) -> list[dict]:
-    """Every episode record of a run folder (``<out>/episodes/task<k>.jsonl``)."""
-    return _read(Path(out) / "episodes")
-
-
 # --------------------------------------------------------------------------- summary
-def _agg(rs: list[dict]) -> dict:
+def aggregate(rs: list[dict]) -> dict:
+    """One cell's numbers (:func:`summarize`) from its episode records."""
     n = len(rs)
     steps = np.array([r["steps"] for r in rs], dtype=np.float64)
     contact = np.array([r["contact_steps"] for r in rs], dtype=np.float64)
@@ -379,10 +189,13 @@ def summarize(records: list[dict]) -> dict:
     """Per (method, condition) and per (method, condition, task): SR % and its standard
     error, CR % (control steps in contact over all steps) and its standard error,
     collision episodes %, mean steps, planning ms, fallback steps %, how episodes ended and
-    the mean per-replan timings. Rows are keyed by the method key (:data:`METHODS`) and
+    the mean per-replan timings. Rows are keyed by the method key (:data:`~.methods.METHODS`) and
     labelled with the planner's name."""
+    from .methods import METHODS
+    from .obstacles import CONDITIONS
+
     order = {m: i for i, m in enumerate(METHODS)}
-    corder = {c: i for i, c in enumerate(PLAN)}
+    corder = {c: i for i, c in enumerate(CONDITIONS)}
     groups, per_task, label = {}, {}, {}
     for r in records:
         key = r.get("method_key", r["method"])
@@ -390,9 +203,9 @@ def summarize(records: list[dict]) -> dict:
         groups.setdefault((key, r["condition"]), []).append(r)
         per_task.setdefault((key, r["condition"], r["task"]), []).append(r)
     sort = lambda k: (corder.get(k[1], 9), order.get(k[0], 99), k[2:] if len(k) > 2 else ())
-    return {"overall": [{"method": label[m], "method_key": m, "condition": c, **_agg(groups[(m, c)])}
+    return {"overall": [{"method": label[m], "method_key": m, "condition": c, **aggregate(groups[(m, c)])}
                         for (m, c) in sorted(groups, key=sort)],
-            "per_task": [{"method": label[m], "method_key": m, "condition": c, "task": t, **_agg(per_task[(m, c, t)])}
+            "per_task": [{"method": label[m], "method_key": m, "condition": c, "task": t, **aggregate(per_task[(m, c, t)])}
                          for (m, c, t) in sorted(per_task, key=sort)]}
 
 
@@ -467,149 +280,81 @@ def write(out: Path, record: dict, figures: bool = True) -> None:
         report.figures(record, out)
 
 
-def _calibration_records(folder: Path, cfg: dict) -> list[dict]:
-    """The rho-calibration records in ``folder`` (``task<k>_rho<r>.jsonl``) run with the
-    current settings, each with its ``rho``."""
-    recs = []
-    for f in sorted(folder.glob("task*_rho*.jsonl")) if folder.exists() else ():
-        rho = float(f.stem.split("_rho")[1])
-        want = settings("nudge", {**cfg, "rho": rho, "episode_seed": cfg["seed"] + 1})
-        recs.extend({**r, "rho": rho} for r in map(json.loads, f.read_text().splitlines())
-                    if r.get("settings") == want)
-    return recs
-
-
-def _calibrate_rho(pool, cfg: dict, tasks: list[int], rhos: list[float], out: Path) -> tuple[float, str, list]:
-    """NUDGE at each rho on the calibration episodes (module doc); cached in ``<out>/rho.json``."""
-    rpath = out / "rho.json"
-    key = {"kappa": cfg["kappa"], "d_safe": cfg["d_safe"], "rhos": list(rhos), "calib_inits": list(cfg["calib_inits"])}
-    if rpath.exists():
-        saved = json.loads(rpath.read_text())
-        if saved.get("for") == key:
-            return saved["rho"], f"{rpath.name}, from an earlier run of this folder", saved.get("table", [])
-    folder = out / "calibration"
+def _episodes(config: RunConfig, executor: Executor, cells: list[tuple[str, str]]) -> None:
+    """Run the cells' episodes that ``<out>/episodes`` does not hold with the current settings."""
+    out = Path(config.out)
+    have = read_records(out)
+    done = {(r["task"], r["init"], r["condition"], r["method_key"]) for r in have
+            if r["method_key"] in METHODS and r.get("settings") == settings(r["method_key"], config)}
+    stale = sum(r.get("settings") != settings(r["method_key"], config) for r in have if r["method_key"] in METHODS)
+    if stale:
+        print(f"{stale} episodes in {out / 'episodes'} were run with other settings (d_safe, rho, kappa, ...): "
+              f"kept in the files, not used", file=sys.stderr)
     jobs, total = [], 0
-    done = {(r["task"], r["init"], r["rho"]) for r in _calibration_records(folder, cfg)}
-    for rho in rhos:
-        c = {**cfg, "rho": rho, "episode_seed": cfg["seed"] + 1}
-        for t in tasks:
-            todo = [(i, "one", "nudge") for i in cfg["calib_inits"] if (t, i, rho) not in done]
-            if todo:
-                jobs.append((c, t, todo, str(folder / f"task{t}_rho{rho:g}.jsonl")))
-                total += len(todo)
-    _map(pool, episodes_job, jobs, ("calibrating rho", total, folder))
-    recs = _calibration_records(folder, cfg)
-    table = []
-    for rho in rhos:
-        rs = [r for r in recs if r["rho"] == rho and r["task"] in tasks]
-        a = _agg(rs)
-        table.append({"rho": rho, "episodes": a["episodes"], "success": a["success"], "coll_rate": a["coll_rate"]})
-    best = max(table, key=lambda r: (r["success"], -r["coll_rate"], -r["rho"]))
-    source = (f"highest SR on {best['episodes']} calibration episodes per value (init states {cfg['calib_inits']}, "
-              f"one obstacle, obstacle seed {cfg['seed'] + 1}) among rho = {rhos}")
-    rpath.write_text(json.dumps({"rho": best["rho"], "source": source, "table": table, "for": key}, indent=1) + "\n")
-    return best["rho"], source, table
+    for t in config.tasks:
+        todo = [(i, c, m) for c, m in dict.fromkeys(cells) for i in config.inits if (t, i, c, m) not in done]
+        if todo:
+            jobs.append((config, t, todo))
+            total += len(todo)
+    print(f"{total} episodes to run ({len(done)} already in {out / 'episodes'})", file=sys.stderr)
+    executor.map(episodes_job, jobs, Progress("libero episodes", total, jsonl_counter(out / "episodes")))
 
 
 def run(args: argparse.Namespace) -> int:
-    check_arguments(args)
-    from .policy import pretrained_path
+    from . import calibration, require_libero
+    from .methods import get_method
+    from .policy import LiberoPolicy, pretrained_path
 
-    if args.quick:
-        print(QUICK_NOTE, file=sys.stderr)
-        tasks, inits, conds = [0], [0, 1], ["one"]
-        todo_cells = [("one", m) for m in ("unguided", "nudge", "nudge-verifier")]
-        calib_inits, calib_max = [10], 200
-    else:
-        tasks, inits, conds = _ints(args.tasks), _ints(args.inits), args.conditions.split(",")
-        todo_cells = cells(conds, args.methods)
-        calib_inits, calib_max = _ints(args.calib_inits), args.max_steps
-    methods = sorted({m for _, m in todo_cells}, key=list(METHODS).index)
-    policy_path = str(args.policy) if args.policy else None
-    if policy_path is None and not pretrained_path().exists():
+    config = RunConfig.from_args(args)
+    require_libero()
+    if config.policy is None and not pretrained_path().exists():
         raise FileNotFoundError(f"no shipped LIBERO policy at {pretrained_path()}; pass --policy "
                                 f"(train one with `nudge bench libero-train`)")
-    out = Path(args.out)
+    if config.quick:
+        print(QUICK_NOTE, file=sys.stderr)
+    cells = config.cells()
+    methods = sorted({m for _, m in cells}, key=list(METHODS).index)
+    needs = lambda field: any(field in get_method(m).settings for m in methods)
+    out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = {"policy": policy_path, "threads": args.threads, "seed": args.seed, "episode_seed": args.seed,
-           "noise_seed": args.noise_seed, "d_safe": args.d_safe, "rho": args.rho, "rho_cal": None,
-           "action_scale": _scale(args.action_scale), "max_steps": args.max_steps, "exec_steps": args.exec_steps,
-           "calib_inits": calib_inits, "calib_max_steps": calib_max, "out": str(out), "kappa": args.kappa,
-           "verifier_margin": args.verifier_margin}
     t0 = time.perf_counter()
-    pool = _pool(min(args.workers, len(tasks)))
-    guided = [m for m in methods if m.startswith("nudge")]
-    rho_source, rho_table = "not used", []
-    try:
-        kappa_source = "given" if guided else "not used"
-        if guided and args.kappa is None:
-            kpath = out / "kappa.json"
-            saved = json.loads(kpath.read_text()) if kpath.exists() else {}
-            same = (saved.get("d_safe") == args.d_safe and saved.get("calib_inits", list(calib_inits)) == list(calib_inits)
-                    and saved.get("action_scale") == list(cfg["action_scale"]))
-            if same:
-                cfg["kappa"] = saved["kappa"]
-                kappa_source = saved.get("source", f"{kpath.name}, from an earlier run of this folder")
-            else:
-                print(f"kappa: unguided calibration episodes, tasks {tasks}, init states {calib_inits}", file=sys.stderr)
-                res = _map(pool, calibrate_job, [(cfg, t) for t in tasks])
-                norms = np.concatenate([np.asarray(r["norms"], dtype=np.float64) for r in res])
-                nz = norms[norms > 0]
-                if nz.size == 0:
-                    raise RuntimeError("kappa: no calibration chunk came within d_safe of an obstacle")
-                cfg["kappa"] = float(np.median(nz))
-                kappa_source = (f"median of {nz.size} non-zero of {norms.size} chunk gradients, tasks {tasks}, "
-                                f"init states {calib_inits}, one obstacle")
-                kpath.write_text(json.dumps({"kappa": cfg["kappa"], "source": kappa_source, "d_safe": args.d_safe,
-                                             "calib_inits": list(calib_inits),
-                                             "action_scale": list(cfg["action_scale"])}, indent=1) + "\n")
-            print(f"kappa = {cfg['kappa']:.4g} ({kappa_source})", file=sys.stderr)
-        if "nudge-cal" in methods:
-            cfg["rho_cal"], rho_source, rho_table = _calibrate_rho(pool, cfg, tasks, _floats(args.calib_rhos, ""), out)
-            print(f"nudge-cal: rho = {cfg['rho_cal']:g} ({rho_source})", file=sys.stderr)
-            if cfg["rho_cal"] == cfg["rho"]:  # the same planner as nudge: its episodes are nudge's
-                todo_cells = [(c, "nudge") if m == "nudge-cal" else (c, m) for c, m in todo_cells]
-        have = read_records(out)
-        done = {(r["task"], r["init"], r["condition"], r["method_key"]) for r in have
-                if r.get("settings") == settings(r["method_key"], cfg)}
-        stale = sum(r.get("settings") != settings(r["method_key"], cfg) for r in have if r["method_key"] in METHODS)
-        if stale:
-            print(f"{stale} episodes in {out / 'episodes'} were run with other settings (d_safe, rho, kappa, ...): "
-                  f"kept in the files, not used", file=sys.stderr)
-        jobs, total = [], 0
-        for t in tasks:
-            todo = [(i, c, m) for c, m in dict.fromkeys(todo_cells) for i in inits if (t, i, c, m) not in done]
-            if todo:
-                jobs.append((cfg, t, todo))
-                total += len(todo)
-        print(f"{total} episodes to run ({len(done)} already in {out / 'episodes'})", file=sys.stderr)
-        _map(pool, episodes_job, jobs, ("libero episodes", total, out / "episodes"))
-    finally:
-        if pool is not None:
-            pool.shutdown()
-        _close_task()
-    keep = {(t, i, c, m) for t in tasks for i in inits for c, m in todo_cells}
+    kappa_source, rho_source, rho_table = "not used", "not used", []
+    with Executor(min(config.workers, len(config.tasks)), ray=config.ray, num_cpus=config.threads) as executor:
+        try:
+            if needs("kappa"):
+                config, kappa_source = calibration.calibrate_kappa(config, executor)
+                print(f"kappa = {config.kappa:.4g} ({kappa_source})", file=sys.stderr)
+            if needs("rho_cal"):
+                config, rho_source, rho_table = calibration.calibrate_rho(config, executor)
+                print(f"nudge-cal: rho = {config.rho_cal:g} ({rho_source})", file=sys.stderr)
+            same_rho = needs("rho_cal") and config.rho_cal == config.rho
+            if same_rho:  # the same planner as nudge: its episodes are nudge's
+                cells = [(c, "nudge") if m == "nudge-cal" else (c, m) for c, m in cells]
+            _episodes(config, executor, cells)
+        finally:
+            _close_task()
+    keep = {(t, i, c, m) for t in config.tasks for i in config.inits for c, m in cells}
     records = [r for r in read_records(out) if (r["task"], r["init"], r["condition"], r["method_key"]) in keep
-               and r.get("settings") == settings(r["method_key"], cfg)]
-    if "nudge-cal" in methods and cfg["rho_cal"] == cfg["rho"]:
-        cal_conds = {c for c, m in cells(conds, args.methods) if m == "nudge-cal"} if not args.quick else set()
+               and r.get("settings") == settings(r["method_key"], config)]
+    if same_rho:
+        cal_conds = {c for c, m in config.cells() if m == "nudge-cal"} if not config.quick else set()
         records += [{**r, "method_key": "nudge-cal", "method": r["method"] + " (calibrated: the same rho)"}
                     for r in records if r["method_key"] == "nudge" and r["condition"] in cal_conds]
     summary = summarize(records)
-    from .policy import LiberoPolicy
-
-    pol_path = policy_path or str(pretrained_path())
+    pol_path = config.policy or str(pretrained_path())
     info = LiberoPolicy.load(pol_path).info
-    record = {"command": _command(args), "machine": machine_info(), "quick": bool(args.quick),
+    record = {"command": _command(args), "machine": machine_info(), "quick": config.quick,
               "policy": f"{Path(pol_path).name} ({info.get('num_demos', '?')} demos, {info.get('steps_done', '?')} steps)",
-              "seed": args.seed, "noise_seed": args.noise_seed, "max_steps": args.max_steps,
-              "exec_steps": args.exec_steps, "rho": args.rho, "rho_cal": cfg["rho_cal"], "rho_source": rho_source,
-              "rho_table": rho_table, "kappa": cfg["kappa"], "kappa_source": kappa_source,
-              "d_safe": args.d_safe, "verifier_margin": args.verifier_margin, "action_scale": list(cfg["action_scale"]),
-              "tasks": tasks, "inits": inits, "conditions": conds, "methods": methods,
+              "seed": config.seed, "noise_seed": config.noise_seed, "max_steps": config.max_steps,
+              "exec_steps": config.exec_steps, "rho": config.rho, "rho_cal": config.rho_cal, "rho_source": rho_source,
+              "rho_table": rho_table, "kappa": config.kappa,
+              "kappa_source": kappa_source,
+              "d_safe": config.d_safe, "verifier_margin": config.verifier_margin,
+              "action_scale": list(config.action_scale), "tasks": list(config.tasks), "inits": list(config.inits),
+              "conditions": list(config.conditions), "methods": methods,
               "total_time_s": time.perf_counter() - t0, "summary": summary, "episodes": records}
     write(out, record)
-    if args.quick:
+    if config.quick:
         print(f"{QUICK_NOTE}:")
     print(tables(summary))
     print(f"wrote {out}/libero.json, libero.md", file=sys.stderr)

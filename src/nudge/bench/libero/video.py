@@ -141,7 +141,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     from .env import LiberoTask
     from .policy import FITTED_SCALE, load_pretrained
-    from .run import make_planner
+    from .config import RunConfig
+    from .methods import make_planner
 
     kappa = args.kappa
     if kappa is None:
@@ -150,10 +151,10 @@ def main(argv=None) -> int:
             raise SystemExit(f"no {kpath}: pass --kappa or run `nudge bench libero --out {args.out}` first")
         kappa = json.loads(kpath.read_text())["kappa"]
     task, policy = LiberoTask(args.task), load_pretrained()
-    from .rollout import D_SAFE
+    from .planners import D_SAFE
 
-    cfg = {"action_scale": FITTED_SCALE, "d_safe": D_SAFE, "kappa": kappa, "rho": args.rho, "rho_cal": args.rho,
-           "verifier_margin": 0.02, "exec_steps": 5}
+    cfg = RunConfig(action_scale=FITTED_SCALE, d_safe=D_SAFE, kappa=kappa, rho=args.rho, rho_cal=args.rho,
+                    verifier_margin=0.02, exec_steps=5)
     videos = []
     args.out.mkdir(parents=True, exist_ok=True)
     try:
