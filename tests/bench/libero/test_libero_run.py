@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -122,6 +123,12 @@ def test_the_executor_returns_results_in_the_jobs_order(tmp_path):
         Executor(workers=0)
     with pytest.raises(ZeroDivisionError):  # a job's error reaches the caller
         Executor().map(divmod, [(1, 0)])
+
+
+def test_ray_without_the_extra_says_how_to_install_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails as where the extra is missing
+    with pytest.raises(ImportError, match=r"--ray needs Ray.*pip install"):
+        Executor(ray="auto").map(divmod, [(7, 2)])
 
 
 @pytest.fixture

@@ -146,8 +146,8 @@ class Executor:
                     f.add_done_callback(lambda _f: bar.job_done() if bar is not None else None)
                 return [f.result() for f in futs]
             ray = self._ray_module()
-            remote = ray.remote(num_cpus=self.num_cpus, max_retries=0)(fn)
-            refs = [remote.remote(*j) for j in jobs]
+            remote = ray.remote(num_cpus=self.num_cpus, max_retries=0)(_call)
+            refs = [remote.remote(fn, *j) for j in jobs]
             pending = list(refs)
             while pending:
                 done, pending = ray.wait(pending, num_returns=1)
@@ -158,6 +158,11 @@ class Executor:
         finally:
             if bar is not None:
                 bar.close()
+
+
+def _call(fn: Callable, *args):
+    """``fn(*args)``: the one Ray task every job runs as (any picklable callable, builtins included)."""
+    return fn(*args)
 
 
 class _Bar:

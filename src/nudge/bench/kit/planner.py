@@ -15,7 +15,7 @@ its rollout module:
 * sphere (:mod:`nudge.bench.sphere.rollout`): ``begin(episodes)`` with the whole batch of
   :class:`~nudge.bench.sphere.task.Episodes` (every episode steps together),
   ``plan((q [E, 7], p_goal [E, 3]), noise [E, H, 7]) -> deltas [E, H, 7]``;
-* LIBERO (:mod:`nudge.bench.libero.rollout`): ``begin(task)`` with the
+* LIBERO (:mod:`nudge.bench.libero.planners`, :mod:`nudge.bench.libero.rollout`): ``begin(task)`` with the
   :class:`~nudge.bench.libero.env.LiberoTask` reset to the episode (the planner keeps the
   task to render views and read joints), ``plan(state [S], noise [1, H, 7]) -> actions [H, 7]``.
 
