@@ -300,10 +300,29 @@ def _episodes(config: RunConfig, executor: Executor, cells: list[tuple[str, str]
     executor.map(episodes_job, jobs, Progress("libero episodes", total, jsonl_counter(out / "episodes")))
 
 
+def _result(args: argparse.Namespace, config: RunConfig, methods: list[str], summary: dict, records: list[dict],
+            seconds: float, **sources) -> dict:
+    """What ``<out>/libero.json`` holds: the command, machine, policy, settings, calibration
+    sources, the summary and every record."""
+    from .policy import LiberoPolicy, pretrained_path
+
+    pol_path = config.policy or str(pretrained_path())
+    info = LiberoPolicy.load(pol_path).info
+    return {"command": _command(args), "machine": machine_info(), "quick": config.quick,
+            "policy": f"{Path(pol_path).name} ({info.get('num_demos', '?')} demos, {info.get('steps_done', '?')} steps)",
+            "seed": config.seed, "noise_seed": config.noise_seed, "max_steps": config.max_steps,
+            "exec_steps": config.exec_steps, "rho": config.rho, "rho_cal": config.rho_cal,
+            "rho_source": sources["rho_source"], "rho_table": sources["rho_table"], "kappa": config.kappa,
+            "kappa_source": sources["kappa_source"], "d_safe": config.d_safe, "verifier_margin": config.verifier_margin,
+            "action_scale": list(config.action_scale), "tasks": list(config.tasks), "inits": list(config.inits),
+            "conditions": list(config.conditions), "methods": methods, "total_time_s": seconds, "summary": summary,
+            "episodes": records}
+
+
 def run(args: argparse.Namespace) -> int:
     from . import calibration, require_libero
     from .methods import get_method
-    from .policy import LiberoPolicy, pretrained_path
+    from .policy import pretrained_path
 
     config = RunConfig.from_args(args)
     require_libero()
@@ -341,18 +360,8 @@ def run(args: argparse.Namespace) -> int:
         records += [{**r, "method_key": "nudge-cal", "method": r["method"] + " (calibrated: the same rho)"}
                     for r in records if r["method_key"] == "nudge" and r["condition"] in cal_conds]
     summary = summarize(records)
-    pol_path = config.policy or str(pretrained_path())
-    info = LiberoPolicy.load(pol_path).info
-    record = {"command": _command(args), "machine": machine_info(), "quick": config.quick,
-              "policy": f"{Path(pol_path).name} ({info.get('num_demos', '?')} demos, {info.get('steps_done', '?')} steps)",
-              "seed": config.seed, "noise_seed": config.noise_seed, "max_steps": config.max_steps,
-              "exec_steps": config.exec_steps, "rho": config.rho, "rho_cal": config.rho_cal, "rho_source": rho_source,
-              "rho_table": rho_table, "kappa": config.kappa,
-              "kappa_source": kappa_source,
-              "d_safe": config.d_safe, "verifier_margin": config.verifier_margin,
-              "action_scale": list(config.action_scale), "tasks": list(config.tasks), "inits": list(config.inits),
-              "conditions": list(config.conditions), "methods": methods,
-              "total_time_s": time.perf_counter() - t0, "summary": summary, "episodes": records}
+    record = _result(args, config, methods, summary, records, time.perf_counter() - t0,
+                     kappa_source=kappa_source, rho_source=rho_source, rho_table=rho_table)
     write(out, record)
     if config.quick:
         print(f"{QUICK_NOTE}:")
