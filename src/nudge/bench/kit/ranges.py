@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 from typing import Iterable
 
-__all__ = ["parse_ints", "format_ints"]
+__all__ = ["parse_ints", "parse_flag", "format_ints"]
 
 _PART = re.compile(r"^(\d+)(?:\s*-\s*(\d+))?$")
 
@@ -36,6 +36,30 @@ def parse_ints(text: str) -> list[int]:
         if b < a:
             raise ValueError(f"{a}-{b} is a reversed range: write {b}-{a}")
         out.extend(range(a, b + 1))
+    return out
+
+
+def parse_flag(flag: str, text: str, low: int | None = None, high: int | None = None,
+               what: str = "values") -> list[int]:
+    """:func:`parse_ints` for a command-line flag: errors name ``flag`` and the text, every
+    value must lie in ``low..high`` (``what`` names them in the message) and at least one
+    value must be given.
+
+    Raises:
+        ValueError: ``"--inits '3-1': 3-1 is a reversed range: write 1-3"``,
+            ``"--inits '0-60': 60 is not one of the init states 0..49"``, ``"--tasks '': give at
+            least one of the task indices 0..9"``.
+    """
+    span = f" {low}..{high}" if low is not None and high is not None else ""
+    try:
+        out = parse_ints(text)
+    except ValueError as exc:
+        raise ValueError(f"{flag} {str(text)!r}: {exc}") from None
+    bad = [v for v in out if (low is not None and v < low) or (high is not None and v > high)]
+    if bad:
+        raise ValueError(f"{flag} {str(text)!r}: {bad[0]} is not one of {what}{span}")
+    if not out:
+        raise ValueError(f"{flag} {str(text)!r}: give at least one of {what}{span}")
     return out
 
 

@@ -19,13 +19,14 @@ import argparse
 from pathlib import Path
 
 from nudge.bench.kit.commands import Command, check_count, check_writable
+from nudge.bench.kit.ranges import parse_flag
 
 from .env import N_INITS, TASKS, TEST_INITS
 from .obstacles import CONDITIONS
 
 __all__ = ["COMMANDS", "DEMO", "METHOD_KEYS", "Bench", "Demos", "Train", "Check", "Fidelity", "Video", "int_ranges"]
 
-# the method keys of nudge bench libero (run.METHODS, which says what each runs; a test keeps the two equal)
+# the method keys of nudge bench libero (methods.METHODS, the registry; a test keeps the two equal)
 METHOD_KEYS = ("unguided", "omniguide", "rail", "nudge", "nudge-cal", "nudge-verifier", "nudge-verifier-esdf",
                "nudge-held")
 _TEST = f"{TEST_INITS[0]}-{TEST_INITS[-1]}"  # "0-9"
@@ -34,30 +35,9 @@ _INITS_NOTE = (f"each task has init states 0..{N_INITS - 1}: {_TEST} are the tes
 
 
 def int_ranges(flag: str, text: str, low: int, high: int, what: str) -> list[int]:
-    """``"10-19,25"`` -> ``[10, ..., 19, 25]``, each value in ``low..high``.
-
-    Raises ``ValueError`` naming ``flag`` for a word that is not a number or range, a
-    reversed range (``3-1``), a value out of ``low..high`` (``what`` names them) or nothing.
-    """
-    out: list[int] = []
-    for part in str(text).split(","):
-        part = part.strip()
-        if not part:
-            continue
-        a, sep, b = part.partition("-")
-        try:
-            first, last = (int(a), int(b)) if sep else (int(part), int(part))
-        except ValueError:
-            raise ValueError(f"{flag} {text!r}: {part!r} is not an integer or a range like 0-4") from None
-        if first > last:
-            raise ValueError(f"{flag} {text!r}: {part!r} is a reversed range; write {last}-{first}")
-        bad = [v for v in (first, last) if not low <= v <= high]
-        if bad:
-            raise ValueError(f"{flag} {text!r}: {bad[0]} is not one of {what} {low}..{high}")
-        out.extend(range(first, last + 1))
-    if not out:
-        raise ValueError(f"{flag} {text!r}: give at least one of {what} {low}..{high}")
-    return out
+    """``"10-19,25"`` -> ``[10, ..., 19, 25]``, each value in ``low..high``
+    (:func:`nudge.bench.kit.ranges.parse_flag`: errors name ``flag``)."""
+    return parse_flag(flag, text, low, high, what)
 
 
 def _tasks(flag: str, text: str) -> list[int]:
@@ -77,7 +57,7 @@ def _tasks(flag: str, text: str) -> list[int]:
 
 
 class Bench:
-    """``nudge bench libero``: arguments here, checks here and in :func:`.run.check_arguments`."""
+    """``nudge bench libero``: arguments here; :class:`.config.RunConfig` checks them once."""
 
     @staticmethod
     def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -114,7 +94,11 @@ class Bench:
         p.add_argument("--noise-seed", type=int, default=0, help="sampler-noise seed (default 0)")
         p.add_argument("--max-steps", type=int, default=280, help="control steps per episode (default 280, LIBERO's)")
         p.add_argument("--exec-steps", type=int, default=5, help="actions executed per chunk of 10 (default 5)")
-        p.add_argument("--workers", type=int, default=1, help="processes, each running whole tasks (default 1)")
+        p.add_argument("--workers", type=int, default=1, help="local processes, each running whole tasks (default 1)")
+        p.add_argument("--ray", default=None, metavar="auto|ADDRESS",
+                       help="run the tasks on Ray instead of local processes: 'auto' (a running cluster, else a "
+                            "local instance) or a cluster address; needs the ray extra, and --out on a filesystem "
+                            "every node sees")
         p.add_argument("--threads", type=int, default=1, help="torch CPU threads per process (default 1)")
         p.add_argument("--quick", action="store_true",
                        help="1 task, 2 episodes (one obstacle), unguided, NUDGE and NUDGE + verifier: a smoke test "
@@ -126,12 +110,9 @@ class Bench:
         int_ranges("--inits", args.inits, 0, N_INITS - 1, "the init states")
         int_ranges("--calib-inits", args.calib_inits, 0, N_INITS - 1, "the init states")
         check_writable("--out", args.out)
-        from . import require_libero
         from . import run as libero_run
 
-        libero_run.check_arguments(args)
-        require_libero()
-        return libero_run.run(args)
+        return libero_run.run(args)  # RunConfig checks every value once, then LIBERO is required
 
 
 class Demos:
