@@ -19,7 +19,9 @@ from nudge.world.service import DepthSender, EsdfClient, EsdfServer, LiveWorld, 
 from nudge.world.surface import Patch
 from nudge.world.voxel import VoxelESDF
 from nudge.world.incremental import IncrementalESDF
+from nudge.world.scene import PRIMITIVE_TYPES, load_world
 
 __all__ = ["SDF", "EmptyWorld", "Primitive", "Patch", "Sphere", "Box", "Capsule", "Cylinder", "HalfSpace",
     "Union", "Transform", "VoxelESDF", "IncrementalESDF", "PinholeIntrinsics", "DepthFilter", "DepthFrame", "depth_to_points",
     "self_filter", "EsdfServer", "EsdfClient", "DepthSender", "LiveWorld", "Snapshot", "look_at", "render_depth"]
+__all__ += ["load_world", "PRIMITIVE_TYPES"]

@@ -1,7 +1,8 @@
 """From a :class:`~.configuration_nudge.NudgeConfig` to a guide on a loaded LeRobot policy.
 
-Also usable from Python: :func:`load_world` reads a world file, :func:`normalizers_from_processors`
-reads the state and action statistics out of a policy's saved LeRobot pipelines.
+Also usable from Python: :func:`normalizers_from_processors` reads the state and action
+statistics out of a policy's saved LeRobot pipelines. World files are read by
+:func:`nudge.world.load_world` (the scene format, docs/scenes.md).
 """
 
 from __future__ import annotations
@@ -13,63 +14,17 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 
 import nudge
 from nudge.decoders import EEFDelta, EEFPose, JointDelta, JointPose
 from nudge.decoders.normalize import Normalizer
-from nudge.world import Box, Capsule, Cylinder, EsdfClient, HalfSpace, LiveWorld, Sphere, Union
+from nudge.world import EsdfClient, LiveWorld, load_world
 
 from ..lerobot import Attachment, attach, normalizer_from_lerobot
 
-__all__ = ["load_world", "normalizers_from_processors", "build_guide", "attach_from_config", "ChunkLog"]
+__all__ = ["normalizers_from_processors", "build_guide", "attach_from_config", "ChunkLog"]
 
-PRIMITIVES = {"box": Box, "sphere": Sphere, "capsule": Capsule, "cylinder": Cylinder, "halfspace": HalfSpace}
 _DECODERS = {"joint_pose": JointPose, "joint_delta": JointDelta, "eef_pose": EEFPose, "eef_delta": EEFDelta}
-
-
-def load_world(path: str | Path):
-    """A world of analytic primitives from a YAML file (metres, the robot's base frame).
-
-    The file holds a list ``obstacles``, each entry one primitive ``type`` and its
-    constructor's fields::
-
-        obstacles:
-          - {type: box, center: [0.45, 0.0, 0.30], half_extents: [0.05, 0.05, 0.05]}
-          - {type: box, center: [0.5, 0.2, 0.2], half_extents: [0.1, 0.02, 0.2], rotation: [1, 0, 0, 0]}
-          - {type: sphere, center: [0.4, -0.2, 0.5], radius: 0.06}
-          - {type: capsule, a: [0.3, 0.3, 0.0], b: [0.3, 0.3, 0.6], radius: 0.03}
-          - {type: cylinder, center: [0.6, 0.0, 0.1], radius: 0.05, half_height: 0.1, axis: [0, 0, 1]}
-          - {type: halfspace, normal: [0, 0, 1], offset: 0.0}   # free where normal . p > offset
-
-    (``rotation``: a box's ``R_world_box`` as a wxyz quaternion or a 3x3 matrix.)
-
-    Raises:
-        ValueError: unreadable file, no ``obstacles`` list, an unknown ``type`` (lists the
-            known ones) or fields the primitive does not take (names them).
-    """
-    p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise ValueError(f"cannot read the world file {str(p)!r}: {exc}") from exc
-    items = data.get("obstacles") if isinstance(data, dict) else None
-    if not isinstance(items, list) or not items:
-        raise ValueError(f"world file {str(p)!r} must hold a non-empty list 'obstacles' of primitives, e.g. "
-                         f"obstacles: [{{type: box, center: [0.45, 0, 0.3], half_extents: [0.05, 0.05, 0.05]}}]")
-    prims = []
-    for i, item in enumerate(items):
-        if not isinstance(item, dict) or "type" not in item:
-            raise ValueError(f"{p}: obstacles[{i}] must be a mapping with a 'type' (one of {sorted(PRIMITIVES)})")
-        kind = str(item["type"]).lower()
-        if kind not in PRIMITIVES:
-            raise ValueError(f"{p}: obstacles[{i}] has unknown type {item['type']!r}; known: {sorted(PRIMITIVES)}")
-        fields = {k: v for k, v in item.items() if k != "type"}
-        try:
-            prims.append(PRIMITIVES[kind](**fields))
-        except TypeError as exc:
-            raise ValueError(f"{p}: obstacles[{i}] ({kind}): {exc}") from exc
-    return prims[0] if len(prims) == 1 else Union(prims)
 
 
 def _stats_of(pipeline, key: str) -> dict | None:

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from lerobot.configs.policies import PreTrainedConfig
 
+from nudge.world import load_world
+
 __all__ = ["NudgeConfig", "parse_schedule"]
+
+logger = logging.getLogger(__name__)
 
 DECODERS = ("joint_pose", "joint_delta", "eef_pose", "eef_delta")
 
@@ -43,7 +48,7 @@ class NudgeConfig(PreTrainedConfig):
     spheres: str | None = None
     # End-effector link for the EEF decoders (default: the robot's TCP).
     ee_link: str | None = None
-    # World, exactly one of: a YAML file of primitives (nudge.integrations.lerobot_plugin.build.load_world) ...
+    # World, exactly one of: a scene file of primitives (nudge.world.load_world, docs/scenes.md) ...
     world: str | None = None
     # ... or the live ESDF service's snapshot address (nudge serve-esdf), e.g. "tcp://127.0.0.1:5556".
     esdf: str | None = None
@@ -73,6 +78,24 @@ class NudgeConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        try:
+            self._check()
+            self._base_config = None
+            if self.pretrained_path is None:  # make_policy / processors then load the base (modeling_nudge)
+                self.pretrained_path = Path(self.base_path) if Path(self.base_path).exists() else self.base_path
+            if not self.input_features or not self.output_features:
+                base = self.base_config()  # lerobot-eval checks the env against these features
+                self.input_features = dict(self.input_features or base.input_features)
+                self.output_features = dict(self.output_features or base.output_features)
+        except ValueError as exc:
+            # lerobot-eval's parser (draccus) replaces any ValueError raised here by "Couldn't
+            # instantiate class NudgeConfig using the given arguments": log the message, which
+            # names the flag, so that the command line shows it too.
+            logger.error("%s", exc)
+            raise
+
+    def _check(self) -> None:
+        """Every field on its own and together; ``ValueError`` naming the flag."""
         if not self.base_path:
             raise ValueError("--policy.type=nudge needs --policy.base_path: the folder of the saved LeRobot policy "
                              "to guide (where its config.json and model.safetensors are), or its Hub repo id")
@@ -80,8 +103,14 @@ class NudgeConfig(PreTrainedConfig):
             raise ValueError("give exactly one world for NUDGE: --policy.world=FILE.yaml (primitives) or "
                              f"--policy.esdf=tcp://HOST:PORT (live ESDF service); got world={self.world!r}, "
                              f"esdf={self.esdf!r}")
-        if self.world is not None and not Path(self.world).is_file():
-            raise ValueError(f"--policy.world={self.world!r} is not a file: give a YAML file of primitives")
+        if self.world is not None:
+            if not Path(self.world).is_file():
+                raise ValueError(f"--policy.world={self.world!r} is not a file: give a scene file (YAML) of "
+                                 f"primitives (docs/scenes.md)")
+            try:
+                load_world(self.world)  # read again when the policy is built; errors surface at parse time
+            except ValueError as exc:
+                raise ValueError(f"--policy.world={self.world!r}: {exc}") from exc
         if (self.w is None) == (self.rho is None):
             raise ValueError(f"give exactly one guidance weight: --policy.w=... (raw) or --policy.rho=... with "
                              f"--policy.kappa / --policy.kappa_file; got w={self.w!r}, rho={self.rho!r}")
@@ -95,18 +124,19 @@ class NudgeConfig(PreTrainedConfig):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"--policy.{name} must be a finite number >= 0, got {v!r}")
         parse_schedule(self.schedule)
-        self._base_config = None
-        if self.pretrained_path is None:  # make_policy / processors then load the base (modeling_nudge)
-            self.pretrained_path = Path(self.base_path) if Path(self.base_path).exists() else self.base_path
-        if not self.input_features or not self.output_features:
-            base = self.base_config()  # lerobot-eval checks the env against these features
-            self.input_features = dict(self.input_features or base.input_features)
-            self.output_features = dict(self.output_features or base.output_features)
 
     def base_config(self) -> PreTrainedConfig:
         """The wrapped policy's config (read once from ``base_path``), on this config's device."""
         if getattr(self, "_base_config", None) is None:
-            cfg = PreTrainedConfig.from_pretrained(self.base_path)
+            import lerobot.policies  # noqa: F401 (registers LeRobot's own policy types, e.g. "diffusion")
+
+            try:
+                cfg = PreTrainedConfig.from_pretrained(self.base_path)
+            except ValueError as exc:
+                raise ValueError(f"--policy.base_path={self.base_path!r}: {exc}") from exc
+            except Exception as exc:  # noqa: BLE001 (missing files, Hub errors, a config LeRobot cannot parse)
+                raise ValueError(f"--policy.base_path={self.base_path!r} is not a saved LeRobot policy (a folder "
+                                 f"with config.json, or a Hub repo id): {type(exc).__name__}: {exc}") from exc
             cfg.pretrained_path = Path(self.base_path) if Path(self.base_path).exists() else self.base_path
             if self.device is not None:
                 cfg.device = self.device

@@ -45,6 +45,13 @@ class NudgePolicy(PreTrainedPolicy):
         self._logged = 0
         logger.info("NUDGE attached to %s from %s: %r", type(self.base).__name__, config.base_path,
                     self.attachment.guide)
+        if str(config.pretrained_path) == str(config.base_path):  # built from --policy.type=nudge
+            logger.info("NUDGE: the weights of %s were loaded from --policy.base_path=%s. LeRobot's start-up "
+                        "warning 'No pretrained path was provided, evaluated policy will be built from scratch "
+                        "(random weights)' only says that --policy.path was not given; it does not apply to "
+                        "--policy.type=nudge (to avoid it, save the nudge config with "
+                        "NudgeConfig(...).save_pretrained(DIR) and run lerobot-eval --policy.path=DIR)",
+                        type(self.base).__name__, config.base_path)
 
     @staticmethod
     def _load_base(config: NudgeConfig) -> PreTrainedPolicy:
