@@ -158,13 +158,17 @@ def _parse(text: str, file: str, max_obstacles: int) -> object:
         loader.dispose()
 
 
-def _is_number(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
 def _numeric(v: object) -> bool:
-    """A number, or a list (of lists) of numbers."""
-    return _is_number(v) or (isinstance(v, list) and bool(v) and all(_numeric(x) for x in v))
+    """A number that converts to a float (not a bool), or a non-empty list (of lists) of them."""
+    if isinstance(v, list):
+        return bool(v) and all(_numeric(x) for x in v)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        float(v)  # an int of 400 digits does not
+    except OverflowError:
+        return False
+    return True
 
 
 def _fields_of(cls: type) -> tuple[set[str], set[str]]:
@@ -198,7 +202,9 @@ def _primitive(item: object, where: str, types: Mapping[str, type]) -> SDF:
         raise ValueError(f"{label}: missing field(s) {missing}; a {kind.lower()} takes {sorted(accepted)}")
     for key, value in fields.items():
         if not _numeric(value):
-            raise ValueError(f"{label}: {key} must be a number or a list of numbers, got {value!r}")
+            shown = repr(value) if len(repr(value)) <= 80 else repr(value)[:77] + "..."
+            raise ValueError(f"{label}: {key} must be a number or a list of numbers (each within float64's "
+                             f"range), got {shown}")
     try:
         return cls(**fields)
     except (TypeError, ValueError, RuntimeError) as exc:
