@@ -27,9 +27,9 @@ if tuple(int(p) for p in lerobot.__version__.split(".")[:2]) < (0, 7):
 from lerobot.utils.import_utils import register_third_party_plugins  # noqa: E402
 
 import nudge  # noqa: E402
-from nudge.integrations.lerobot_plugin.build import ChunkLog, load_world  # noqa: E402
+from nudge.integrations.lerobot_plugin.build import ChunkLog  # noqa: E402
 from nudge.integrations.lerobot_plugin.configuration_nudge import NudgeConfig, parse_schedule  # noqa: E402
-from nudge.world import Box, Union  # noqa: E402
+from nudge.world import Box  # noqa: E402
 
 ENV_DIR = Path(__file__).resolve().parent / "lerobot_env"
 sys.path.insert(0, str(ENV_DIR))
@@ -99,8 +99,12 @@ def test_lerobot_eval_turns_nudge_on_by_configuration_alone(saved):
         f"policy:\n  type: nudge\n  device: cpu\n  base_path: {policy}\n  robot: panda\n  spheres: arm_hand\n"
         f"  world: {scene}\n  w: 0.05\n  schedule: all\n  log_path: {saved / 'guided' / 'chunks.jsonl'}\n"
         f"output_dir: {saved / 'guided'}\n")
+    # A nudge config saved to a folder, run with --policy.path: LeRobot's "no pretrained path" warning stays away.
+    _cfg(saved, w=0.05, robot="panda", spheres="arm_hand").save_pretrained(saved / "nudge_cfg")
     runs = {
         "bare": _lerobot_eval([f"--policy.path={policy}", f"--output_dir={saved / 'bare'}", *common], saved),
+        "saved": _lerobot_eval([f"--policy.path={saved / 'nudge_cfg'}", f"--output_dir={saved / 'saved'}",
+                                *common], saved),
         "off": _lerobot_eval(["--policy.type=nudge", "--policy.discover_packages_path=nudge.integrations.lerobot_plugin",
                               f"--policy.base_path={policy}", "--policy.robot=panda", f"--policy.world={scene}",
                               "--policy.w=0.0", f"--output_dir={saved / 'off'}", *common], saved),
@@ -110,12 +114,41 @@ def test_lerobot_eval_turns_nudge_on_by_configuration_alone(saved):
     for name, run in runs.items():
         assert run.returncode == 0, f"lerobot-eval ({name}) failed:\n{logs[name][-4000:]}"
     assert "NUDGE attached to DiffusionPolicy" in logs["guided"] and "NUDGE attached" in logs["off"]
-    bare, off, guided = (_rewards(saved / n) for n in ("bare", "off", "guided"))
+    warning = "No pretrained path was provided, evaluated policy will be built from scratch (random weights)"
+    for name in ("off", "guided"):  # LeRobot's warning, and our line that says it does not apply
+        assert warning in logs[name] and "the weights of DiffusionPolicy were loaded from --policy.base_path" \
+            in logs[name], logs[name][-4000:]
+    assert "NUDGE attached to DiffusionPolicy" in logs["saved"] and "No pretrained path" not in logs["saved"]
+    bare, off, guided, saved_cfg = (_rewards(saved / n) for n in ("bare", "off", "guided", "saved"))
+    assert saved_cfg == guided  # the same configuration, from a folder
     assert off == bare  # bit-identical actions at weight 0, through LeRobot's whole pipeline
     assert sum(bare) < -1.0  # the unguided arm does touch the box
     assert sum(guided) > sum(bare) + 0.5 * abs(sum(bare))  # NUDGE removes at least half the cost
     records = [json.loads(line) for line in (saved / "guided" / "chunks.jsonl").read_text().splitlines()]
     assert len(records) == 2 and all(r["guided_steps"] == 10 and r["active_steps"] == 10 for r in records)
+
+
+def test_lerobot_eval_shows_which_option_is_wrong(saved):
+    """A wrong or missing option through lerobot-eval: its parser (draccus) reports only
+    "Couldn't instantiate class NudgeConfig"; the plugin's own error line names the flag."""
+    common = ["--env.type=nudge_panda", "--eval.n_episodes=1", "--eval.use_async_envs=false", "--policy.device=cpu",
+              "--policy.type=nudge", "--policy.discover_packages_path=nudge.integrations.lerobot_plugin", "--policy.w=0.0"]
+    policy, scene = saved / "policy", saved / "scene.yaml"
+    (saved / "bad_scene.yaml").write_text("obstacles:\n  - {type: sphere, center: [0, 0, 0], radius: true}\n")
+    cases = {
+        "needs --policy.base_path": [f"--policy.world={scene}"],
+        "--policy.world='nope.yaml' is not a file": [f"--policy.base_path={policy}", "--policy.world=nope.yaml"],
+        "--policy.schedule must be 'all' or 'last:N'": [f"--policy.base_path={policy}", f"--policy.world={scene}",
+                                                         "--policy.schedule=first:2"],
+        "obstacles[0] (sphere): radius must be a number": [f"--policy.base_path={policy}",
+                                                            f"--policy.world={saved / 'bad_scene.yaml'}"],
+    }
+    runs = {msg: _lerobot_eval([*common, *args, f"--output_dir={saved / 'never'}"], saved) for msg, args in cases.items()}
+    for msg, run in runs.items():
+        log = run.communicate(timeout=600)[0]
+        assert run.returncode != 0 and "Couldn't instantiate class NudgeConfig" in log, log[-3000:]
+        assert msg in log, log[-3000:]
+    assert not (saved / "never").exists()
 
 
 # ---------------------------------------------------------------- in-process pieces
@@ -196,10 +229,19 @@ def test_live_esdf_world_without_a_server_falls_back_to_the_bare_policy(saved, t
     ({"schedule": "first:2"}, "'all' or 'last:N'"),
     ({"decoder": "eef"}, "decoder must be one of"),
     ({"world": "/nonexistent/scene.yaml"}, "is not a file"),
+    ({"base_path": "/nonexistent/policy"}, r"--policy.base_path='/nonexistent/policy'"),
 ])
-def test_config_errors_say_what_to_do(saved, kw, match):
-    with pytest.raises(ValueError, match=match):
+def test_config_errors_say_what_to_do(saved, kw, match, caplog):
+    with pytest.raises(ValueError, match=match) as exc:
         _cfg(saved, **kw)
+    assert str(exc.value) in caplog.text  # logged too: lerobot-eval's parser hides the exception's message
+
+
+def test_a_bad_scene_file_is_refused_at_parse_time_naming_the_flag_and_the_entry(saved, tmp_path):
+    f = tmp_path / "scene.yaml"
+    f.write_text("obstacles:\n  - {type: box, name: shelf, center: [0, 0, 0], half_extents: [1, 1, 1], center: [1, 1, 1]}\n")
+    with pytest.raises(ValueError, match=rf"--policy.world='{f}': {f}: obstacles\[0\]: key 'center' is given twice"):
+        _cfg(saved, world=str(f))
 
 
 def test_config_reads_the_base_policy_features_and_kappa_file(saved, tmp_path):
@@ -215,28 +257,6 @@ def test_config_reads_the_base_policy_features_and_kappa_file(saved, tmp_path):
                          env_cfg=gym_nudge_panda.NudgePandaEnvConfig())
     guide = policy.attachment.guide
     assert guide.kappa == 4.0 and guide.weights == pytest.approx(nudge.rho_to_w(0.2, 4.0))
-
-
-def test_world_file_primitives_and_errors(tmp_path):
-    f = tmp_path / "w.yaml"
-    f.write_text("obstacles:\n"
-                 "  - {type: box, center: [0.5, 0, 0.3], half_extents: [0.05, 0.05, 0.05], rotation: [1, 0, 0, 0]}\n"
-                 "  - {type: sphere, center: [0.4, -0.2, 0.5], radius: 0.06}\n"
-                 "  - {type: capsule, a: [0.3, 0.3, 0.0], b: [0.3, 0.3, 0.6], radius: 0.03}\n"
-                 "  - {type: cylinder, center: [0.6, 0, 0.1], radius: 0.05, half_height: 0.1}\n"
-                 "  - {type: halfspace, normal: [0, 0, 1], offset: -0.5}\n")
-    world = load_world(f)
-    assert isinstance(world, Union)
-    d, _ = world.distance(torch.tensor([[0.5, 0.0, 0.3], [0.5, 0.0, 0.45]]))
-    assert float(d[0]) == pytest.approx(-0.05) and float(d[1]) == pytest.approx(0.1)
-    f.write_text(SCENE)
-    assert isinstance(load_world(f), Box)
-    for text, match in (("obstacles: []", "non-empty list"), ("obstacles: [{type: cone}]", "unknown type 'cone'"),
-                        ("obstacles: [{type: sphere, centre: [0, 0, 0], radius: 1}]", r"obstacles\[0\] \(sphere\)"),
-                        ("{", "cannot read")):
-        f.write_text(text)
-        with pytest.raises(ValueError, match=match):
-            load_world(f)
 
 
 def test_chunk_log_lines(tmp_path):

@@ -219,3 +219,17 @@ def test_fuzz_scene_files(tmp_path):
         assert torch.isfinite(d).all() and torch.isfinite(g).all(), f.read_bytes()
         loaded += 1
     assert 15 <= loaded <= 285, loaded
+
+
+def test_the_example_in_docs_scenes_md_runs():
+    text = (Path(__file__).resolve().parents[2] / "docs" / "scenes.md").read_text()
+    block = re.search(r"## Example\n\n```python\n(.*?)```", text, re.S).group(1)
+    env: dict = {}
+    exec(compile(block, "docs/scenes.md example", "exec"), env)
+    assert isinstance(env["world"], Union) and isinstance(env["world"].sdfs[0], Box)
+    assert float(env["dist"][0]) == pytest.approx(0.09)
+    assert env["grad_q"].shape == (16, 7) and torch.isfinite(env["value"])
+    yaml_block = re.search(r"```yaml\n(.*?)```", text, re.S).group(1)  # the reference scene reads too
+    f = Path(env["scene"]).with_name("reference.yaml")
+    f.write_text(yaml_block)
+    assert len(load_world(f).sdfs) == 6
