@@ -132,7 +132,8 @@ def test_lerobot_eval_shows_which_option_is_wrong(saved):
     """A wrong or missing option through lerobot-eval: its parser (draccus) reports only
     "Couldn't instantiate class NudgeConfig"; the plugin's own error line names the flag."""
     common = ["--env.type=nudge_panda", "--eval.n_episodes=1", "--eval.use_async_envs=false", "--policy.device=cpu",
-              "--policy.type=nudge", "--policy.discover_packages_path=nudge.integrations.lerobot_plugin", "--policy.w=0.0"]
+              "--policy.type=nudge", "--policy.discover_packages_path=nudge.integrations.lerobot_plugin",
+              "--policy.w=0.0"]
     policy, scene = saved / "policy", saved / "scene.yaml"
     (saved / "bad_scene.yaml").write_text("obstacles:\n  - {type: sphere, center: [0, 0, 0], radius: true}\n")
     cases = {
@@ -143,7 +144,8 @@ def test_lerobot_eval_shows_which_option_is_wrong(saved):
         "obstacles[0] (sphere): radius must be a number": [f"--policy.base_path={policy}",
                                                             f"--policy.world={saved / 'bad_scene.yaml'}"],
     }
-    runs = {msg: _lerobot_eval([*common, *args, f"--output_dir={saved / 'never'}"], saved) for msg, args in cases.items()}
+    runs = {msg: _lerobot_eval([*common, *args, f"--output_dir={saved / 'never'}"], saved)
+            for msg, args in cases.items()}
     for msg, run in runs.items():
         log = run.communicate(timeout=600)[0]
         assert run.returncode != 0 and "Couldn't instantiate class NudgeConfig" in log, log[-3000:]
@@ -230,6 +232,10 @@ def test_live_esdf_world_without_a_server_falls_back_to_the_bare_policy(saved, t
     ({"decoder": "eef"}, "decoder must be one of"),
     ({"world": "/nonexistent/scene.yaml"}, "is not a file"),
     ({"base_path": "/nonexistent/policy"}, r"--policy.base_path='/nonexistent/policy'"),
+    ({"robot": "kuka"}, r"--policy.robot='kuka' .*unknown robot 'kuka'"),
+    ({"spheres": "wrist_only"}, r"--policy.robot='panda' with --policy.spheres='wrist_only'"),
+    ({"robot": str(Path(nudge.__file__).parent / "robot" / "assets" / "ur5e" / "ur5e.urdf")},
+     "has no collision spheres: give --policy.spheres=FILE.yml \\(fit one with: nudge spherize --urdf"),
 ])
 def test_config_errors_say_what_to_do(saved, kw, match, caplog):
     with pytest.raises(ValueError, match=match) as exc:
@@ -239,7 +245,8 @@ def test_config_errors_say_what_to_do(saved, kw, match, caplog):
 
 def test_a_bad_scene_file_is_refused_at_parse_time_naming_the_flag_and_the_entry(saved, tmp_path):
     f = tmp_path / "scene.yaml"
-    f.write_text("obstacles:\n  - {type: box, name: shelf, center: [0, 0, 0], half_extents: [1, 1, 1], center: [1, 1, 1]}\n")
+    f.write_text("obstacles:\n"
+                 "  - {type: box, name: shelf, center: [0, 0, 0], half_extents: [1, 1, 1], center: [1, 1, 1]}\n")
     with pytest.raises(ValueError, match=rf"--policy.world='{f}': {f}: obstacles\[0\]: key 'center' is given twice"):
         _cfg(saved, world=str(f))
 
@@ -257,6 +264,32 @@ def test_config_reads_the_base_policy_features_and_kappa_file(saved, tmp_path):
                          env_cfg=gym_nudge_panda.NudgePandaEnvConfig())
     guide = policy.attachment.guide
     assert guide.kappa == 4.0 and guide.weights == pytest.approx(nudge.rho_to_w(0.2, 4.0))
+
+
+def test_the_kappa_recipe_in_the_docs_runs(saved, tmp_path, monkeypatch):
+    """docs/lerobot.md's kappa.json recipe, as written, with its three "yours" lines given
+    this test's policy, two scenes and a few batched observations."""
+    import re
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "lerobot.md").read_text()
+    block = re.search(r"## Calibrating kappa.*?```python\n(.*?)```", text, re.S).group(1)
+    yours = [line for line in block.splitlines() if re.search(r"# yours\b", line)]
+    assert len(yours) == 3, yours
+    (tmp_path / "s0.yaml").write_text(SCENE)
+    (tmp_path / "s1.yaml").write_text("obstacles:\n  - {type: sphere, center: [0.4, 0.2, 0.5], radius: 0.2}\n")
+    g = torch.Generator().manual_seed(0)
+    observations = [{"observation.state": torch.tensor(READY) + 0.2 * torch.randn(4, 7, generator=g),
+                     "observation.environment_state": torch.zeros(4, 3)} for _ in range(3)]
+    block = block.replace(yours[0], f"base_path = {str(saved / 'policy')!r}")
+    block = block.replace(yours[1], 'scenes = ["s0.yaml", "s1.yaml"]').replace(yours[2], "")
+    monkeypatch.chdir(tmp_path)
+    env = {"observations": observations}
+    exec(compile(block, "docs/lerobot.md kappa recipe", "exec"), env)
+    cal = nudge.KappaCalibration.load(tmp_path / "kappa.json")
+    assert cal.n_chunks == 2 * 12 and cal.n_nonzero > 0 and cal.kappa > 0
+    assert cal.meta["scenes"] == ["s0.yaml", "s1.yaml"] and cal.d_safe == 0.02
+    guide = nudge.Guide(env["guide"].cost, env["guide"].decoder, rho=0.3, kappa=cal)
+    assert guide.weights == pytest.approx(nudge.rho_to_w(0.3, cal.kappa))
 
 
 def test_chunk_log_lines(tmp_path):

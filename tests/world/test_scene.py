@@ -166,7 +166,8 @@ VALID_BLOCK = ("obstacles:\n"
                "  - type: box\n    center: [0.45, 0.1, 0.3]\n    half_extents: [0.05, 0.05, 0.05]\n"
                "    rotation:\n      - [1, 0, 0]\n      - [0, 1, 0]\n      - [0, 0, 1]\n")
 TOKENS = ["true", "false", "null", "~", ".inf", "-.inf", ".nan", "1e39", "-1e-3", "0", "'x'", "[]", "{}", "[1, 2]",
-          "0.1", "-0.25", "1e-2", "+3", "0x10", "&a 1", "*a", "<<", "!!binary aGk=", "!!python/name:os.system", "2001-01-01", "9" * 400, "radius",
+          "0.1", "-0.25", "1e-2", "+3", "0x10", "&a 1", "*a", "<<", "!!binary aGk=", "!!python/name:os.system",
+          "2001-01-01", "9" * 400, "radius",
           "type", "center", "- ", ": ", ", ", "[", "]", "{", "}", "\t", "\n", "#", "'", '"', "\\", "\x00", "\x85"]
 
 

@@ -141,21 +141,19 @@ def _parse(text: str, file: str, max_obstacles: int) -> object:
     """The YAML document of ``text``, read by :class:`_SceneLoader` (``file`` names it)."""
     errors = (yaml.YAMLError, ValueError, TypeError, OverflowError)  # ValueError: e.g. a 5000-digit int
     try:
-        loader = _SceneLoader(text, file, NODES_PER_OBSTACLE * (max_obstacles + 1))  # reads the text: NUL bytes and other unprintables raise here
+        loader = _SceneLoader(text, file, NODES_PER_OBSTACLE * (max_obstacles + 1))  # NUL bytes raise here
+        node = loader.get_single_node()
     except errors as exc:
-        raise ValueError(f"scene file {file!r} is not a readable scene: {exc}") from None
+        raise _unreadable(file, exc) from None
+    _check_keys(node, file)
     try:
-        try:
-            node = loader.get_single_node()
-        except errors as exc:
-            raise ValueError(f"scene file {file!r} is not a readable scene: {exc}") from None
-        _check_keys(node, file)
-        try:
-            return loader.construct_document(node) if node is not None else None
-        except errors as exc:
-            raise ValueError(f"scene file {file!r} is not a readable scene: {exc}") from None
-    finally:
-        loader.dispose()
+        return loader.construct_document(node) if node is not None else None
+    except errors as exc:
+        raise _unreadable(file, exc) from None
+
+
+def _unreadable(file: str, exc: Exception) -> ValueError:
+    return ValueError(f"scene file {file!r} is not a readable scene: {exc}")
 
 
 def _numeric(v: object) -> bool:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from lerobot.configs.policies import PreTrainedConfig
 
+import nudge
 from nudge.world import load_world
 
 __all__ = ["NudgeConfig", "parse_schedule"]
@@ -99,6 +100,7 @@ class NudgeConfig(PreTrainedConfig):
         if not self.base_path:
             raise ValueError("--policy.type=nudge needs --policy.base_path: the folder of the saved LeRobot policy "
                              "to guide (where its config.json and model.safetensors are), or its Hub repo id")
+        self._check_robot()
         if (self.world is None) == (self.esdf is None):
             raise ValueError("give exactly one world for NUDGE: --policy.world=FILE.yaml (primitives) or "
                              f"--policy.esdf=tcp://HOST:PORT (live ESDF service); got world={self.world!r}, "
@@ -124,6 +126,17 @@ class NudgeConfig(PreTrainedConfig):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"--policy.{name} must be a finite number >= 0, got {v!r}")
         parse_schedule(self.schedule)
+
+    def _check_robot(self) -> None:
+        """The robot loads (read again when the policy is built) and has collision spheres."""
+        try:
+            robot = nudge.load_robot(self.robot, spheres=self.spheres, ee_link=self.ee_link)
+        except (ValueError, OSError) as exc:
+            raise ValueError(f"--policy.robot={self.robot!r} with --policy.spheres={self.spheres!r}, "
+                             f"--policy.ee_link={self.ee_link!r}: {exc}") from exc
+        if not robot.spheres:  # a bare URDF: the cost would be 0 everywhere, guidance silently off
+            raise ValueError(f"--policy.robot={self.robot!r} has no collision spheres: give --policy.spheres=FILE.yml "
+                             f"(fit one with: nudge spherize --urdf {self.robot} --out FILE.yml)")
 
     def base_config(self) -> PreTrainedConfig:
         """The wrapped policy's config (read once from ``base_path``), on this config's device."""
