@@ -21,7 +21,7 @@ nudge.integrations.lerobot_plugin``. Then::
         --policy.world=scene.yaml --policy.w=0.05 --policy.schedule=last:2
 
 or the same fields in a YAML file given as ``--config_path``. The world is either
-``--policy.world=FILE.yaml`` (primitives, :func:`~nudge.integrations.lerobot_plugin.build.load_world`)
+``--policy.world=FILE.yaml`` (a scene file of primitives, :func:`nudge.world.load_world`, docs/scenes.md)
 or ``--policy.esdf=tcp://HOST:PORT`` (the live ESDF service, ``nudge serve-esdf``).
 Every field is documented on :class:`~nudge.integrations.lerobot_plugin.configuration_nudge.NudgeConfig`.
 """
