@@ -21,6 +21,7 @@ from nudge.world.primitives import Box, Capsule, Cylinder, HalfSpace, Primitive,
 from nudge.world.surface import Patch
 from nudge.world.voxel import VoxelESDF
 from nudge.world.incremental import IncrementalESDF
+from nudge.world.scene import PRIMITIVE_TYPES, load_world
 
 __all__ = ["SDF", "EmptyWorld", "Primitive", "ParamCache", "RigidPose", "Patch", "Sphere", "Box", "Capsule",
-           "Cylinder", "HalfSpace", "Union", "Transform", "VoxelESDF", "IncrementalESDF"]
+           "Cylinder", "HalfSpace", "Union", "Transform", "VoxelESDF", "IncrementalESDF", "load_world", "PRIMITIVE_TYPES"]
