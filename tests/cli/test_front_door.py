@@ -123,9 +123,9 @@ def test_an_output_path_that_is_a_file_is_refused(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("inits, says", [
-    ("3-1", "'3-1' is a reversed range; write 1-3"),
+    ("3-1", "3-1 is a reversed range: write 1-3"),
     ("0-60", "60 is not one of the init states 0..49"),
-    ("a", "'a' is not an integer or a range"),
+    ("a", "'a' in 'a' is not a non-negative integer or a range a-b"),
     (",", "give at least one of the init states 0..49"),
 ])
 def test_init_ranges_say_what_is_wrong(inits, says, capsys):

@@ -18,8 +18,4 @@ from .omniguide import ProbeGuide, omniguide_style, probe_robot
 from .post_projection import PostProjection
 from .rail import rail_style
 
-# The LIBERO benchmark's ChunkFilter still imports SafetyFilter from here; drop this
-# import once it takes the filter from nudge.safety, its home.
-from nudge.safety import SafetyFilter  # noqa: E402,F401
-
 __all__ = ["PostProjection", "ProbeGuide", "omniguide_style", "probe_robot", "rail_style"]

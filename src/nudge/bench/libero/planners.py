@@ -22,7 +22,7 @@ They plan with the same policy, noise and decoder; what differs is what is done 
 * :class:`ChunkFilter` (the RAIL-style baseline and the verifier): the chunk, decoded to
   joints by the EEF decoder from the simulator's joints, is checked (the robot's spheres,
   the payload sphere and, while the target is held, its fitted spheres, :mod:`.held`) with
-  :class:`nudge.baselines.SafetyFilter` (every robot sphere clears the obstacles by
+  :class:`nudge.safety.SafetyFilter` (every robot sphere clears the obstacles by
   ``margin`` at every step and ``substeps`` interpolated configurations between steps).
   The threshold is ``min(margin, clearance now)`` (``relative=True``): LIBERO's obstacle
   is drawn next to the start pose, and a robot whose conservative spheres already sit
@@ -58,7 +58,8 @@ import numpy as np
 import torch
 
 import nudge
-from nudge.baselines import SafetyFilter, omniguide_style
+from nudge.baselines import omniguide_style
+from nudge.safety import ActionHold, SafetyFilter
 
 from ..kit.planner import PlannerBase
 from .policy import NOMINAL_SCALE, LiberoPolicy
@@ -67,6 +68,7 @@ __all__ = ["D_SAFE", "HOLD_LIMIT", "finish_chunk", "obstacle_world", "LiberoPlan
            "OmniGuideStyle", "ChunkFilter", "RailStyle", "NudgeVerified"]
 
 D_SAFE = 0.02  # the cost's margin (m), chosen on calibration episodes among 0.01 / 0.02 / 0.03 (docs/libero.md)
+HOLD = ActionHold(keep=[6], initial=[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])  # zero deltas, the gripper as last commanded (open at the start)
 HOLD_LIMIT = 12  # rejected replans in a row (12 x 5 steps = 3 s of holding) before the episode ends
 
 
@@ -249,9 +251,9 @@ class ChunkFilter:
         self.begin(None)
 
     def begin(self, task) -> None:
-        """Before an episode: no backup, gripper open, counts zeroed."""
-        self.backup: np.ndarray | None = None   # the unexecuted, already checked tail of the last accepted chunk
-        self.gripper = -1.0
+        """Before an episode: no backup (the gripper open), counts zeroed."""
+        self.backup = None  # nudge.safety.Backup: the unexecuted, already checked tail of the last accepted chunk
+        self.executed = 0   # steps of the last chunk that ran before this replan
         self.rejected_in_row = 0
         self.counts = {"rejected": 0, "checked": 0}
         self.stop = False
@@ -260,44 +262,34 @@ class ChunkFilter:
 
     def __call__(self, task, A: torch.Tensor, actions: np.ndarray, esdf=None) -> tuple[np.ndarray, bool]:
         """``A [1, H, d]`` the normalized chunk, ``actions [H, 7]`` its LIBERO actions ->
-        (the actions to execute ``[H, 7]``, whether the chunk passed)."""
+        (the actions to execute ``[H, 7]``, whether the chunk passed).
+
+        The check and the fallback are :class:`nudge.safety.SafetyFilter`'s on an action
+        plan: the chunk's joints (the EEF decoder from the simulator's joints) against the
+        world, and where it fails :data:`HOLD` (zero deltas, the gripper as last commanded)
+        after the backup tail or the checked prefix."""
         world = obstacle_world(task) if self.check == "truth" else esdf
         q_t = torch.as_tensor(task.q, dtype=torch.float32)[None]
         with torch.inference_mode():
             q, _ = self.decoder(A.to(torch.float32), q_t)
             robot = self.robot if self.held is None else self.held.robot(task, self.robot)
-            step_ok = SafetyFilter(robot, world, margin=self.margin, substeps=self.substeps, relative=True) \
-                .step_safe(q, q_t)[0]
-        safe = bool(step_ok.all())
-        n_ok = int(torch.cumprod(step_ok.long(), 0).sum())  # the checked prefix's length
+            filt = SafetyFilter(robot, world, margin=self.margin, substeps=self.substeps, relative=True,
+                                fallback=self.fallback, hold=HOLD)
+            out, verdict = filt.verify(torch.as_tensor(actions)[None], q_t, self.executed, self.backup, path=q)
+        self.backup, self.executed = verdict.backup, self.exec_steps
+        safe = bool(verdict.safe)
         self.counts["checked"] += 1
         if safe:
             self.rejected_in_row = 0
-            rest = actions[self.exec_steps:]
-            self.backup = rest.copy() if len(rest) else None
-            self.gripper = float(actions[self.exec_steps - 1, 6])
             return actions, True
+        n_ok = int(verdict.step_ok.long().cumprod(1).sum())  # the checked prefix's length
         self.counts["rejected"] += 1
         moving = self.fallback == "prefix" and n_ok > 0
         self.rejected_in_row = 0 if moving else self.rejected_in_row + 1  # a prefix that runs is not a hold
         self.stop = self.rejected_in_row >= self.hold_limit
-        k = self.exec_steps
-        hold = np.zeros_like(actions)
-        hold[:, 6] = self.gripper
-        if moving:  # the checked prefix, then hold where it ends
-            hold[:n_ok] = actions[:n_ok]
-            hold[n_ok:, 6] = actions[n_ok - 1, 6]
-            rest = actions[k:n_ok]
-            self.backup = rest.copy() if len(rest) else None
+        if moving:
             self.counts["prefix"] = self.counts.get("prefix", 0) + 1
-        elif self.backup is not None:
-            n = min(len(self.backup), len(hold))
-            hold[:n] = self.backup[:n]
-            hold[n:, 6] = self.backup[n - 1, 6]
-            rest = self.backup[k:]
-            self.backup = rest if len(rest) else None
-        self.gripper = float(hold[k - 1, 6])
-        return hold, False
+        return out[0].numpy(), False
 
     def stats(self) -> dict:
         """The episode's counts: checked and rejected replans (and prefix fallbacks)."""
