@@ -1,4 +1,5 @@
-"""Independent references for the tests: FK, sphere centres, closed-form SDFs, the cost.
+"""Independent references for the tests: FK, sphere centres, closed-form SDFs, the cost, and the
+third-party reference files' folder (``reference_dir``, ``NUDGE_REFERENCE_DIR``).
 
 Nothing here imports ``nudge``. The kinematic chain is rebuilt from the URDF as parsed
 by yourdfpy (joint origins, axes, types, mimic tags) and evaluated with plain torch
@@ -11,6 +12,7 @@ are the textbook closed forms. The chain itself is checked against MuJoCo in
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +21,34 @@ import yaml
 
 D = torch.float64
 ASSETS = Path(__file__).resolve().parents[1] / "src" / "nudge" / "robot" / "assets"
+
+# Third-party files used for comparison only (never shipped): NVIDIA cuRobo's Panda URDF and
+# spheres in ``<reference dir>/curobo_franka/``. The folder is ``shared/reference`` beside the
+# repository unless the environment variable names another.
+REFERENCE_ENV = "NUDGE_REFERENCE_DIR"
+DEFAULT_REFERENCE_DIR = Path(__file__).resolve().parents[2] / "shared" / "reference"
+
+
+def reference_dir() -> Path:
+    """The reference-files folder: ``$NUDGE_REFERENCE_DIR``, else ``../shared/reference``."""
+    return Path(os.environ.get(REFERENCE_ENV) or DEFAULT_REFERENCE_DIR)
+
+
+def reference_file(*parts: str) -> Path:
+    """``reference_dir() / parts`` (a test that reads it carries :func:`needs_reference`)."""
+    return reference_dir().joinpath(*parts)
+
+
+def needs_reference(*parts: str):
+    """A ``skipif`` mark: skip the test when ``reference_file(*parts)`` is absent.
+
+    The skip reason names the file and ``NUDGE_REFERENCE_DIR``, the variable to point at it.
+    """
+    import pytest
+
+    path = reference_file(*parts)
+    return pytest.mark.skipif(not path.is_file(), reason=f"reference file {path} absent (set {REFERENCE_ENV} "
+                                                         f"to the folder holding {Path(*parts)})")
 
 
 def _rotation_about(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
@@ -169,16 +199,3 @@ def box_sdf(p: torch.Tensor, center, half_extents, R=None) -> torch.Tensor:
 def hinge_cost_per_step(centres: torch.Tensor, radii: torch.Tensor, sdf, d_safe: float) -> torch.Tensor:
     """SPEC section 3 per configuration: ``sum_j [d_safe - phi(c_j) + r_j]_+^2`` -> ``[...]``."""
     return (d_safe - sdf(centres) + radii).clamp(min=0).pow(2).sum(-1)
-
-
-def fd_per_step(f, q: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
-    """Central differences of ``f(q) [...]`` where entry ``[...]`` depends on ``q[..., :]`` only.
-
-    One pair of evaluations per joint (every configuration perturbed at once): ``[..., n_q]``.
-    """
-    cols = []
-    for k in range(q.shape[-1]):
-        e = torch.zeros_like(q)
-        e[..., k] = eps
-        cols.append((f(q + e) - f(q - e)) / (2 * eps))
-    return torch.stack(cols, dim=-1)

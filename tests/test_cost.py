@@ -13,18 +13,12 @@ import torch
 
 import nudge
 from nudge.world import Box, Sphere, Union
-from tests._reference import ReferenceRobot, box_sdf, fd_per_step, hinge_cost_per_step, sphere_sdf
-from tests.conftest import cuda
+from tests._reference import ReferenceRobot, box_sdf, hinge_cost_per_step, sphere_sdf
+from tests.conftest import READY, central_fd, cuda
 
 # Obstacles placed where a Panda near its ready pose reaches.
 BOX = dict(center=(0.45, 0.05, 0.45), half_extents=(0.05, 0.06, 0.04))
 BALL = dict(center=(0.3, -0.25, 0.6), radius=0.08)
-READY = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78)
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return nudge.load_robot("panda")
 
 
 @pytest.fixture(scope="module")
@@ -61,11 +55,11 @@ def _ref_value_and_grad(ref, sdf, d_safe, q):
     return value.detach(), grad
 
 
-def test_reference_matches_the_package_conventions(robot, ref):
+def test_reference_matches_the_package_conventions(panda, ref):
     """Same joint order, same spheres in the same order: per-sphere comparisons are valid."""
-    assert robot.joint_names == ref.joint_names
-    assert robot.sphere_links == ref.sphere_links
-    torch.testing.assert_close(robot.sphere_radii.double(), ref.sphere_radii, rtol=0, atol=0)
+    assert panda.joint_names == ref.joint_names
+    assert panda.sphere_links == ref.sphere_links
+    torch.testing.assert_close(panda.sphere_radii.double(), ref.sphere_radii, rtol=0, atol=0)
 
 
 def test_reference_gradient_matches_its_finite_differences(ref, gen):
@@ -74,13 +68,13 @@ def test_reference_gradient_matches_its_finite_differences(ref, gen):
     f = _ref_step_cost(ref, _ref_sdf, 0.03)
     value, grad = _ref_value_and_grad(ref, _ref_sdf, 0.03, q)
     assert (value > 0).all()
-    fd = fd_per_step(f, q)  # each step's cost depends on that step only
+    fd = central_fd(f, q, batch_dims=q.ndim - 1)  # each step's cost depends on that step only
     assert float((grad - fd).norm() / fd.norm()) < 1e-7
 
 
-def test_value_matches_independent_reference(robot, ref, world, gen):
+def test_value_matches_independent_reference(panda, ref, world, gen):
     q = _near_obstacles(gen)
-    cost = nudge.CollisionCost(robot, world, d_safe=0.03)
+    cost = nudge.CollisionCost(panda, world, d_safe=0.03)
     value, grad = cost(q)
     assert value.shape == (6,) and grad.shape == q.shape
     ref_value, _ = _ref_value_and_grad(ref, _ref_sdf, 0.03, q)
@@ -88,31 +82,25 @@ def test_value_matches_independent_reference(robot, ref, world, gen):
     assert (value > 0).sum() >= 3, "fixture should put most trajectories in contact"
 
 
-def test_gradient_matches_independent_reference(robot, ref, world, gen):
+def test_gradient_matches_independent_reference(panda, ref, world, gen):
     q = _near_obstacles(gen)
-    _, grad = nudge.CollisionCost(robot, world, d_safe=0.03)(q)
+    _, grad = nudge.CollisionCost(panda, world, d_safe=0.03)(q)
     _, ref_grad = _ref_value_and_grad(ref, _ref_sdf, 0.03, q)
     assert ref_grad.abs().max() > 0.1
     torch.testing.assert_close(grad, ref_grad, rtol=1e-8, atol=1e-10)
 
 
-def test_gradient_matches_central_differences_of_the_value(robot, world, gen):
+def test_gradient_matches_central_differences_of_the_value(panda, world, gen):
     """The analytic gradient against central differences of the package's own value."""
     q = _near_obstacles(gen)
-    cost = nudge.CollisionCost(robot, world, d_safe=0.03)
+    cost = nudge.CollisionCost(panda, world, d_safe=0.03)
     _, grad = cost(q)
-    eps = 1e-6
-    fd = torch.zeros_like(q)
-    for h in range(q.shape[1]):
-        for k in range(7):
-            dq = torch.zeros_like(q)
-            dq[:, h, k] = eps
-            fd[:, h, k] = (cost(q + dq)[0] - cost(q - dq)[0]) / (2 * eps)
+    fd = central_fd(lambda x: cost(x)[0], q, batch_dims=1)  # each trajectory's cost depends on it only
     err = (grad - fd).norm() / fd.norm()
     assert err < 1e-5, err
 
 
-def test_autograd_through_value_matches_reference_autograd(robot, ref, world, gen):
+def test_autograd_through_value_matches_reference_autograd(panda, ref, world, gen):
     """``cost.value`` under autograd against autograd through the pure-torch reference.
 
     The package's backward returns its saved analytic gradient, so comparing it with
@@ -120,7 +108,7 @@ def test_autograd_through_value_matches_reference_autograd(robot, ref, world, ge
     """
     q = _near_obstacles(gen).requires_grad_(True)
     w = torch.arange(1.0, 7.0, dtype=torch.float64)
-    cost = nudge.CollisionCost(robot, world, d_safe=0.03)
+    cost = nudge.CollisionCost(panda, world, d_safe=0.03)
     (cost.value(q) * w).sum().backward()
     x = q.detach().clone().requires_grad_(True)
     (_ref_step_cost(ref, _ref_sdf, 0.03)(x).sum(-1) * w).sum().backward()
@@ -128,14 +116,14 @@ def test_autograd_through_value_matches_reference_autograd(robot, ref, world, ge
     torch.testing.assert_close(q.grad, x.grad, rtol=1e-8, atol=1e-10)
 
 
-def test_empty_world_gives_exact_zeros(robot, gen):
+def test_empty_world_gives_exact_zeros(panda, gen):
     q = _near_obstacles(gen)
-    value, grad = nudge.CollisionCost(robot, Union([]), d_safe=0.05)(q)
+    value, grad = nudge.CollisionCost(panda, Union([]), d_safe=0.05)(q)
     assert torch.equal(value, torch.zeros(6, dtype=torch.float64))
     assert torch.equal(grad, torch.zeros_like(q))
 
 
-def test_exactly_at_hinge_is_zero_and_deep_penetration_matches_reference(robot, ref):
+def test_exactly_at_hinge_is_zero_and_deep_penetration_matches_reference(panda, ref):
     q = torch.tensor([READY], dtype=torch.float64)
     p = ref.sphere_centers(q)[0]
     s = int(torch.argmax(p[:, 2] + ref.sphere_radii))  # the sphere reaching highest
@@ -145,18 +133,18 @@ def test_exactly_at_hinge_is_zero_and_deep_penetration_matches_reference(robot, 
     # 0 there and every other sphere is farther away.
     top = Box(center=(float(p[s, 0]), float(p[s, 1]), float(p[s, 2]) + r + d_safe + 0.5),
               half_extents=(0.5, 0.5, 0.5))
-    value, grad = nudge.CollisionCost(robot, top, d_safe=d_safe)(q[None])
+    value, grad = nudge.CollisionCost(panda, top, d_safe=d_safe)(q[None])
     assert float(value) == pytest.approx(0.0, abs=1e-20)
     assert float(grad.abs().max()) < 1e-8
     # Just below the hinge the same sphere alone pays (delta)^2 and pulls down.
     delta = 1e-3
     lower = Box(center=(float(p[s, 0]), float(p[s, 1]), float(p[s, 2]) + r + d_safe + 0.5 - delta),
                 half_extents=(0.5, 0.5, 0.5))
-    value = nudge.CollisionCost(robot, lower, d_safe=d_safe)(q[None])[0]
+    value = nudge.CollisionCost(panda, lower, d_safe=d_safe)(q[None])[0]
     assert float(value) == pytest.approx(delta**2, rel=1e-9)
     # Deep penetration: a box swallowing the whole arm, against the closed form.
     deep = dict(center=(0.2, 0.0, 0.5), half_extents=(0.8, 0.8, 0.8))
-    value, grad = nudge.CollisionCost(robot, Box(**deep), d_safe=d_safe)(q[None])
+    value, grad = nudge.CollisionCost(panda, Box(**deep), d_safe=d_safe)(q[None])
     ref_value, ref_grad = _ref_value_and_grad(ref, lambda x: box_sdf(x, **deep), d_safe, q[None])
     assert float(value) > 1.0
     torch.testing.assert_close(value, ref_value, rtol=1e-10, atol=0)
@@ -171,11 +159,11 @@ def _dense(q, q0, substeps):
     return torch.cat(seg + [full[:, -1:]], dim=1)
 
 
-def test_substeps_match_the_reference_on_the_densified_path(robot, ref, world, gen):
+def test_substeps_match_the_reference_on_the_densified_path(panda, ref, world, gen):
     q = _near_obstacles(gen, n=2)[:, :4]
     q0 = q[:, 0] - 0.1
-    plain = nudge.CollisionCost(robot, world, d_safe=0.03)
-    swept = nudge.CollisionCost(robot, world, d_safe=0.03, substeps=3)
+    plain = nudge.CollisionCost(panda, world, d_safe=0.03)
+    swept = nudge.CollisionCost(panda, world, d_safe=0.03, substeps=3)
     # substeps >= 0 only adds configurations, so the cost can only grow.
     assert (swept(q)[0] >= plain(q)[0] - 1e-12).all()
     value, grad = swept(q, q_start=q0)
@@ -190,9 +178,9 @@ def test_substeps_match_the_reference_on_the_densified_path(robot, ref, world, g
     torch.testing.assert_close(grad, ref_grad, rtol=1e-8, atol=1e-10)
 
 
-def test_diagnostics_report_min_clearance_and_violating_links(robot, ref, world, gen):
+def test_diagnostics_report_min_clearance_and_violating_links(panda, ref, world, gen):
     q = _near_obstacles(gen)
-    cost = nudge.CollisionCost(robot, world, d_safe=0.03)
+    cost = nudge.CollisionCost(panda, world, d_safe=0.03)
     diag = cost.diagnostics(q)
     ref_clear = _ref_sdf(ref.sphere_centers(q)) - ref.sphere_radii
     torch.testing.assert_close(diag.clearance, ref_clear, rtol=0, atol=1e-12)
@@ -207,26 +195,26 @@ def test_diagnostics_report_min_clearance_and_violating_links(robot, ref, world,
     assert torch.equal(diag.violating.any(-1), diag.min_clearance < 0.03)
 
 
-def test_payload_adds_its_own_hinge_term(robot, ref):
+def test_payload_adds_its_own_hinge_term(panda, ref):
     q = torch.tensor([[READY]], dtype=torch.float64)
     offset = torch.tensor([0.0, 0.0, 0.17], dtype=torch.float64)
-    held = robot.with_payload(nudge.Payload(link="panda_hand", offset=tuple(offset.tolist()), radius=0.07))
+    held = panda.with_payload(nudge.Payload(link="panda_hand", offset=tuple(offset.tolist()), radius=0.07))
     T_hand = ref.forward_kinematics(q[0, 0])["panda_hand"]
     payload = T_hand[:3, :3] @ offset + T_hand[:3, 3]
     ball = payload + torch.tensor([0.0, 0.0, -0.1], dtype=torch.float64)  # 0.1 m from the payload centre
     obstacle = Sphere(center=tuple(ball.tolist()), radius=0.05)
-    bare = nudge.CollisionCost(robot, obstacle, d_safe=0.0)(q)[0]
+    bare = nudge.CollisionCost(panda, obstacle, d_safe=0.0)(q)[0]
     loaded = nudge.CollisionCost(held, obstacle, d_safe=0.0)(q)[0]
-    assert held.n_spheres == robot.n_spheres + 1
+    assert held.n_spheres == panda.n_spheres + 1
     # The payload sphere's own term: [0 - (0.1 - 0.05) + 0.07]_+^2 = 0.02^2.
     torch.testing.assert_close(loaded - bare, torch.tensor([0.02**2], dtype=torch.float64), rtol=1e-9, atol=0)
     ref_bare, _ = _ref_value_and_grad(ref, lambda x: sphere_sdf(x, ball, 0.05), 0.0, q)
     torch.testing.assert_close(bare, ref_bare, rtol=1e-10, atol=1e-14)
 
 
-def test_float32_inference_mode(robot, world, gen):
+def test_float32_inference_mode(panda, world, gen):
     q = _near_obstacles(gen)
-    cost = nudge.CollisionCost(robot, world, d_safe=0.03)
+    cost = nudge.CollisionCost(panda, world, d_safe=0.03)
     with torch.inference_mode():
         v32, g32 = cost(q.float())
     v64, g64 = cost(q)
@@ -236,17 +224,17 @@ def test_float32_inference_mode(robot, world, gen):
 
 
 @cuda
-def test_cuda_matches_cpu(robot, world, gen):
+def test_cuda_matches_cpu(panda, world, gen):
     q = _near_obstacles(gen)
-    cost = nudge.CollisionCost(robot, world, d_safe=0.03)
+    cost = nudge.CollisionCost(panda, world, d_safe=0.03)
     v, g = cost(q.cuda())
     v_ref, g_ref = cost(q)
     torch.testing.assert_close(v.cpu(), v_ref)
     torch.testing.assert_close(g.cpu(), g_ref)
 
 
-def test_bad_input_raises(robot, world):
-    cost = nudge.CollisionCost(robot, world)
+def test_bad_input_raises(panda, world):
+    cost = nudge.CollisionCost(panda, world)
     q = torch.zeros(2, 16, 7)
     q[1, 3, 2] = float("nan")
     with pytest.raises(ValueError, match="q_traj contains"):
@@ -256,21 +244,21 @@ def test_bad_input_raises(robot, world):
     with pytest.raises(ValueError, match=r"q_traj must have shape"):
         cost(torch.zeros(7))
     with pytest.raises(ValueError, match="q_start must have shape"):
-        nudge.CollisionCost(robot, world, substeps=1)(torch.zeros(2, 16, 7), q_start=torch.zeros(3, 7))
+        nudge.CollisionCost(panda, world, substeps=1)(torch.zeros(2, 16, 7), q_start=torch.zeros(3, 7))
     with pytest.raises(ValueError, match="d_safe"):
-        nudge.CollisionCost(robot, world, d_safe=-0.01)
+        nudge.CollisionCost(panda, world, d_safe=-0.01)
     with pytest.raises(ValueError, match="SDF protocol"):
-        nudge.CollisionCost(robot, object())
+        nudge.CollisionCost(panda, object())
 
 
 @pytest.mark.parametrize("d_safe", [float("inf"), float("nan"), 1e39, 1e20, True, "0.02"])
-def test_d_safe_must_be_a_finite_bounded_number(robot, world, d_safe):
+def test_d_safe_must_be_a_finite_bounded_number(panda, world, d_safe):
     with pytest.raises(ValueError, match="d_safe"):
-        nudge.CollisionCost(robot, world, d_safe=d_safe)
+        nudge.CollisionCost(panda, world, d_safe=d_safe)
 
 
-def test_q_start_device_and_dtype_are_checked_before_values(robot, world):
-    cost = nudge.CollisionCost(robot, world, substeps=2)
+def test_q_start_device_and_dtype_are_checked_before_values(panda, world):
+    cost = nudge.CollisionCost(panda, world, substeps=2)
     q = torch.zeros(2, 4, 7)
     with pytest.raises(ValueError, match="device"):
         cost(q, torch.zeros(2, 7, device="meta"))
@@ -282,12 +270,12 @@ def test_q_start_device_and_dtype_are_checked_before_values(robot, world):
 
 @pytest.mark.parametrize("shape", [(0, 16, 7), (3, 0, 7), (0, 0, 7)])
 @pytest.mark.parametrize("substeps", [0, 2])
-def test_empty_trajectories_give_empty_results(robot, world, shape, substeps):
-    cost = nudge.CollisionCost(robot, world, substeps=substeps)
+def test_empty_trajectories_give_empty_results(panda, world, shape, substeps):
+    cost = nudge.CollisionCost(panda, world, substeps=substeps)
     q = torch.zeros(shape)
     value, grad = cost(q, torch.zeros(shape[0], 7))
     assert value.shape == shape[:1] and grad.shape == shape
-    assert cost.diagnostics(q).clearance.shape == (*shape[:2], robot.n_spheres)
+    assert cost.diagnostics(q).clearance.shape == (*shape[:2], panda.n_spheres)
 
 
 def test_a_band_narrower_than_d_safe_plus_radius_is_reported():
@@ -297,12 +285,12 @@ def test_a_band_narrower_than_d_safe_plus_radius_is_reported():
 
     from nudge.world import VoxelESDF
 
-    robot = nudge.load_robot("panda")
-    r_max = max(s.radius for s in robot.spheres)
+    panda = nudge.load_robot("panda")
+    r_max = max(s.radius for s in panda.spheres)
     esdf = VoxelESDF(torch.full((4, 4, 4), 0.1), (0.0, 0.0, 0.0), 0.05, 0.1)
     with pytest.warns(UserWarning, match="band"):
-        nudge.CollisionCost(robot, esdf, d_safe=0.1 - r_max + 0.005)
+        nudge.CollisionCost(panda, esdf, d_safe=0.1 - r_max + 0.005)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        nudge.CollisionCost(robot, esdf, d_safe=0.1 - r_max - 0.005)
-        nudge.CollisionCost(robot, nudge.world.Sphere((0, 0, 0), 0.1), d_safe=0.5)  # analytic: no band
+        nudge.CollisionCost(panda, esdf, d_safe=0.1 - r_max - 0.005)
+        nudge.CollisionCost(panda, nudge.world.Sphere((0, 0, 0), 0.1), d_safe=0.5)  # analytic: no band

@@ -22,9 +22,9 @@ from nudge.decoders import JointDelta
 from nudge.robot.description import parse_urdf
 from nudge.robot.spheres import load_spheres
 from nudge.world import Box, Capsule, Cylinder, HalfSpace, Sphere, Transform, Union
+from tests.conftest import READY
 
 F32_MAX = float(torch.finfo(torch.float32).max)
-READY = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78]
 PANDA_URDF = Path(nudge.__file__).parent / "robot" / "assets" / "panda" / "panda.urdf"
 SPECIAL = [float("nan"), float("inf"), -float("inf"), 0.0, -0.0, 1e-45, 1e-300, 1e15, 1e16, 1e20, 1e38,
            3.4e38, 3.5e38, 1e39, 1e300, -1.0, -1e-9]

@@ -17,7 +17,8 @@ from nudge.decoders import EEFDelta, JointDelta, JointPose
 from nudge.samplers import DiffusionSchedule, ddim_sample, ddpm_sample, flow_sample
 from nudge.world import Box, Union
 from tests._syncs import CountSyncs
-from tests.test_guidance import READY, setup  # noqa: F401  (the guide tests' scene, a pytest fixture)
+from tests.conftest import READY
+from tests.test_guidance import setup  # noqa: F401  (the guide tests' scene, a pytest fixture)
 
 GN = nudge.GaussNewtonStep
 

@@ -10,9 +10,8 @@ import torch
 import nudge
 from nudge.decoders import JointDelta, Normalizer
 from nudge.world import Box, Union
-from tests.conftest import cuda
+from tests.conftest import READY, cuda
 
-READY = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78]
 
 
 @pytest.fixture(scope="module")
@@ -135,8 +134,8 @@ def test_off_schedule_steps_do_not_read_the_chunk(setup):
         guide(bad, q_t, 2, 10)  # on the schedule the chunk is checked before any guidance
 
 
-@pytest.mark.parametrize("step", [None, nudge.GaussNewtonStep(gain=2.0, trust_region=0.5, iters=2)],
-                         ids=["paper", "gauss-newton"])
+@pytest.mark.parametrize("step", [None, pytest.param(nudge.GaussNewtonStep(gain=2.0, trust_region=0.5, iters=2),
+                                                     marks=pytest.mark.slow)], ids=["paper", "gauss-newton"])
 def test_a_fresh_guide_compiles_first_under_inference_mode(step):
     # Nothing evaluated eagerly before compiling: every constant cache must already exist.
     robot = nudge.load_robot("panda")

@@ -30,11 +30,6 @@ def ur5e():
     return nudge.load_robot("ur5e")
 
 
-@pytest.fixture(scope="module")
-def panda():
-    return nudge.load_robot("panda")
-
-
 def solved(res: IKResult) -> torch.Tensor:
     return (res.pos_err < POS_OK) & (res.rot_err < ROT_OK)
 

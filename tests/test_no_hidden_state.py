@@ -21,10 +21,10 @@ from nudge.decoders import EEFDelta, EEFPose, JointDelta, JointPose, Normalizer
 from nudge.samplers import ddim_sample, ddpm_sample, flow_sample
 from nudge.world import Box, Union
 from tests._syncs import CountSyncs
+from tests.conftest import READY
 
 diffusers = pytest.importorskip("diffusers")
 
-READY = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78]  # TCP at about (0.48, 0, 0.41), pointing down
 B, H, K = 2, 8, 6
 
 
@@ -308,6 +308,7 @@ def test_a_bad_state_is_rejected_at_the_boundary(scene):
         nudge.Guide(cost, joint, w=0.05)(Aj, q_t, 2, K, state=info.state)
 
 
+@pytest.mark.slow  # compiling the IK loop; the joint-space guide's compile test is in the fast loop
 def test_a_fresh_eef_guide_compiles_under_inference_mode(scene):
     robot, cost, q_t = scene
     decoder, A = _decoder_and_target(robot, "eef_delta_base", q_t)

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import importlib.metadata as md
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -46,7 +47,8 @@ from nudge.robot.spherize import (  # noqa: E402
 from nudge.cli.spherize import format_reports, urdf_collision_meshes  # noqa: E402
 
 ASSETS = REPO / "src" / "nudge" / "robot" / "assets"
-CUROBO = REPO.parent / "shared" / "reference" / "curobo_franka" / "franka.yml"
+# The reference-files folder: $NUDGE_REFERENCE_DIR, else shared/reference beside the repository.
+CUROBO = Path(os.environ.get("NUDGE_REFERENCE_DIR") or REPO.parent / "shared" / "reference") / "curobo_franka" / "franka.yml"
 COMMAND = "python tools/fit_builtin_spheres.py"
 
 # ----------------------------------------------------------------------------- Panda

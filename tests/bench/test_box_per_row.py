@@ -32,7 +32,7 @@ def test_gradient_matches_finite_differences(gen):
     w = BoxPerRow(c, h)
     p = c[:, None] + 0.3 * (torch.rand(3, 8, 3, generator=gen, dtype=torch.float64) - 0.5)  # inside and outside
     _, g = w.distance(p)
-    fd = central_fd(lambda x: w.distance(x)[0], p, eps=1e-7)
+    fd = central_fd(lambda x: w.distance(x)[0], p, eps=1e-7, batch_dims=2)
     torch.testing.assert_close(g, fd, atol=1e-6, rtol=0)
 
 

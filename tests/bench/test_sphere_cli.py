@@ -13,6 +13,7 @@ METHODS = ["Vanilla", "Post-Projection", "OmniGuide-style", "RAIL-style", "RAIL-
            "NUDGE rho=0.01", "NUDGE rho=0.04", "NUDGE rho=0.07"]
 
 
+@pytest.mark.slow  # the quick benchmark twice; test_demo_prints_a_table_and_writes_figures is the fast path
 def test_quick_benchmark_writes_everything_and_reproduces(tmp_path, capsys):
     assert main(["bench", "sphere", "--quick", "--out", str(tmp_path / "a")]) == 0
     rec = json.loads((tmp_path / "a" / "sphere.json").read_text())

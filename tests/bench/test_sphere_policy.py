@@ -189,21 +189,25 @@ def test_shipped_checkpoint_is_small_and_loads():
     assert policy.info["num_demos"] == 21_760 and policy.task == TASK
 
 
-def test_shipped_policy_obstacle_free_acceptance(robot, checker):
-    """200 obstacle-free test episodes, unguided: reach >= 80%, on-sphere >= 85%, error <= 3 cm."""
+# The acceptance runs on the benchmark's 200 test episodes (slow); the fast loop runs the
+# first 24 of them with the same thresholds.
+@pytest.mark.parametrize("n", [24, pytest.param(200, marks=pytest.mark.slow)])
+def test_shipped_policy_obstacle_free_acceptance(robot, checker, n):
+    """Obstacle-free test episodes, unguided: reach >= 80%, on-sphere >= 85%, error <= 3 cm."""
     policy = load_pretrained(robot)
-    ep = make_episodes(robot, TASK, 200, seed=1, boxes=False)
+    ep = make_episodes(robot, TASK, n, seed=1, boxes=False)
     m = evaluate(rollout(Vanilla(policy), ep, TASK, robot, progress=False), ep, TASK, robot, checker)["summary"]
     assert m["reach"] >= 80.0 and m["on_sphere"] >= 85.0 and m["sphere_err_cm"] <= 3.0, m
 
 
-def test_shipped_policy_collides_with_the_benchmark_boxes_and_nudge_reduces_it(robot, checker):
-    """With the benchmark's boxes, unguided collision episodes lie in [40%, 70%]; NUDGE lowers them."""
+@pytest.mark.parametrize("n, n_guided", [(24, 24), pytest.param(200, 60, marks=pytest.mark.slow)])
+def test_shipped_policy_collides_with_the_benchmark_boxes_and_nudge_reduces_it(robot, checker, n, n_guided):
+    """With the benchmark's boxes, unguided collision episodes lie in [40%, 70%]; NUDGE at least halves them."""
     policy = load_pretrained(robot)
-    ep = make_episodes(robot, TASK, 200, seed=1, checker=checker)
+    ep = make_episodes(robot, TASK, n, seed=1, checker=checker)
     m = evaluate(rollout(Vanilla(policy), ep, TASK, robot, progress=False), ep, TASK, robot, checker)["summary"]
     assert 40.0 <= m["coll_ep"] <= 70.0, m
-    sub = ep.subset(60)
+    sub = ep.subset(n_guided)
     base = evaluate(rollout(Vanilla(policy), sub, TASK, robot, progress=False), sub, TASK, robot, checker)["summary"]
     from nudge.bench.sphere.run import calibrate
     kappa = calibrate(policy, make_episodes(robot, TASK, 20, seed=2, checker=checker)).kappa

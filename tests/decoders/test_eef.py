@@ -11,7 +11,7 @@ from nudge import rotations
 from nudge.decoders.eef import EEFDelta, EEFPose
 from nudge.ik import IKConfig
 from nudge.world import Box, Union
-from tests.conftest import central_fd, chain_gradient
+from tests.conftest import READY, central_fd, chain_gradient
 
 TIGHT = IKConfig(tol_pos=1e-12, tol_rot=1e-12, max_iters=200, damping=1e-7)
 
@@ -89,7 +89,7 @@ def test_pullback_matches_finite_differences(kind, rep, frame):
 
     grad, C = chain_gradient(dec, cost, A, q_t)
     assert float(C(A)) > 0, "fixture must be in contact"
-    fd = central_fd(C, A)
+    fd = central_fd(C, A, batch_dims=1)
     err = float((grad - fd).norm() / fd.norm())
     assert err < 1e-4, err
     assert torch.equal(grad[..., -1], torch.zeros_like(grad[..., -1]))
@@ -98,7 +98,7 @@ def test_pullback_matches_finite_differences(kind, rep, frame):
 def test_libero_style_scaled_deltas_and_bad_input():
     robot = nudge.load_robot("panda")
     dec = EEFDelta(robot, action_dim=7, action_scale=(0.05, 0.05, 0.05, 0.5, 0.5, 0.5))
-    q_t = torch.tensor([[0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78]], dtype=torch.float64)
+    q_t = torch.tensor([READY], dtype=torch.float64)
     A = torch.zeros(1, 4, 7, dtype=torch.float64)
     A[..., 2] = 0.1  # +0.1 normalized -> +5 mm per step along base z
     q, _ = dec(A, q_t)

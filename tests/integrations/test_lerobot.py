@@ -25,7 +25,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig  # noqa: E402
 from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy  # noqa: E402
 
-READY = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78]
+from tests.conftest import READY  # noqa: E402
 STATS = {
     "observation.state": {"min": torch.tensor(READY) - 1.0, "max": torch.tensor(READY) + 1.0},
     "action": {"min": torch.tensor(READY) - 0.5, "max": torch.tensor(READY) + 0.5},

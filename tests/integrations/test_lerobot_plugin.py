@@ -35,7 +35,7 @@ ENV_DIR = Path(__file__).resolve().parent / "lerobot_env"
 sys.path.insert(0, str(ENV_DIR))
 import gym_nudge_panda  # noqa: E402
 
-READY = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78]
+from tests.conftest import READY  # noqa: E402
 STATS = {
     "observation.state": {"min": torch.tensor(READY) - 1.0, "max": torch.tensor(READY) + 1.0},
     "action": {"min": torch.tensor(READY) - 0.5, "max": torch.tensor(READY) + 0.5},

@@ -11,8 +11,8 @@ import yaml
 
 import nudge
 from nudge.robot.description import parse_urdf
-from tests._reference import ASSETS, ReferenceChain, ReferenceRobot
-from tests.conftest import REFERENCE, cuda, random_q
+from tests._reference import ASSETS, ReferenceChain, ReferenceRobot, needs_reference, reference_file
+from tests.conftest import central_fd, cuda, random_q
 
 mujoco = pytest.importorskip("mujoco")
 
@@ -98,11 +98,12 @@ def test_sphere_centers_match_the_reference_chain(name, gen):
         torch.testing.assert_close(ours[link], theirs[link], rtol=0, atol=1e-12, msg=link)
 
 
-@pytest.mark.skipif(not (REFERENCE / "franka_panda.urdf").is_file(), reason="shared reference absent")
+@needs_reference("curobo_franka", "franka_panda.urdf")
 def test_panda_fk_matches_reference_urdf(gen):
     """Our Panda against NVIDIA's franka_panda.urdf evaluated by pytorch_kinematics."""
+    urdf = reference_file("curobo_franka", "franka_panda.urdf")
     pk = pytest.importorskip("pytorch_kinematics")
-    chain = pk.build_chain_from_urdf((REFERENCE / "franka_panda.urdf").read_bytes()).to(dtype=torch.float64)
+    chain = pk.build_chain_from_urdf(urdf.read_bytes()).to(dtype=torch.float64)
     robot = nudge.load_robot("panda")
     q = random_q(robot, 128, gen)
     names = chain.get_joint_parameter_names()
@@ -119,15 +120,6 @@ def test_panda_fk_matches_reference_urdf(gen):
     assert compared >= 10
 
 
-def _fd(f, q, eps=1e-6):
-    cols = []
-    for k in range(q.shape[-1]):
-        dq = torch.zeros_like(q)
-        dq[..., k] = eps
-        cols.append((f(q + dq) - f(q - dq)) / (2 * eps))
-    return torch.stack(cols, dim=-1)
-
-
 def _rel(a, b):
     return float((a - b).norm() / b.norm().clamp(min=1e-12))
 
@@ -138,7 +130,7 @@ def test_sphere_jacobian_and_pullback_match_finite_differences(name, gen):
     q = random_q(robot, 8, gen)
     J = robot.sphere_jacobians(q)
     assert J.shape == (8, robot.n_spheres, 3, robot.n_q)
-    assert _rel(J, _fd(robot.sphere_centers, q)) < 1e-5
+    assert _rel(J, central_fd(robot.sphere_centers, q, batch_dims=q.ndim - 1)) < 1e-5
     g = torch.randn(8, robot.n_spheres, 3, generator=gen, dtype=torch.float64)
     torch.testing.assert_close(robot.pullback(q, g), torch.einsum("bsc,bscq->bq", g, J))
 
@@ -148,10 +140,9 @@ def test_ee_jacobian_matches_finite_differences(name, gen):
     robot = nudge.load_robot(name)
     q = random_q(robot, 8, gen)
     J = robot.ee_jacobian(q)
-    J_lin = _fd(lambda x: robot.ee_pose(x)[..., :3, 3], q)
+    J_lin = central_fd(lambda x: robot.ee_pose(x)[..., :3, 3], q, batch_dims=1)
     # Angular velocity: vee(dR/dq_k R^T).
-    dR = _fd(lambda x: robot.ee_pose(x)[..., :3, :3].reshape(*x.shape[:-1], 9), q)
-    dR = dR.reshape(8, 3, 3, robot.n_q)
+    dR = central_fd(lambda x: robot.ee_pose(x)[..., :3, :3], q, batch_dims=1)  # [8, 3, 3, n_q]
     R = robot.ee_pose(q)[..., :3, :3]
     W = torch.einsum("bijk,blj->bilk", dR, R)
     J_ang = torch.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], dim=1)
@@ -244,7 +235,7 @@ def test_generic_tree_spheres_and_gradients_match_reference(tree_robot, gen):
     J_ref = torch.autograd.functional.jacobian(lambda x: ref_centers(x).sum(0), q).permute(2, 0, 1, 3)
     J = robot.sphere_jacobians(q)
     torch.testing.assert_close(J, J_ref, rtol=1e-10, atol=1e-12)
-    assert _rel(J, _fd(robot.sphere_centers, q)) < 1e-5
+    assert _rel(J, central_fd(robot.sphere_centers, q, batch_dims=q.ndim - 1)) < 1e-5
     g = torch.randn(6, robot.n_spheres, 3, generator=gen, dtype=torch.float64)
     torch.testing.assert_close(robot.pullback(q, g), torch.einsum("bsc,bscq->bq", g, J_ref))
     J_ee = torch.autograd.functional.jacobian(lambda x: chain.forward_kinematics(x)["f"][..., :3, 3].sum(0), q)
@@ -267,6 +258,7 @@ def test_float32_inference_mode_and_batch_shapes(gen):
     torch.testing.assert_close(dq, robot.pullback(q64, torch.ones_like(p32).double()).float(), atol=1e-4, rtol=1e-5)
 
 
+@pytest.mark.slow  # fast twin: the compiled guide of tests/test_guidance.py compiles these kernels too
 def test_torch_compile_matches_eager(gen):
     robot = nudge.load_robot("panda")
     q = random_q(robot, 16, gen, dtype=torch.float32)

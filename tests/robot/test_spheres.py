@@ -8,23 +8,24 @@ import yaml
 
 import nudge
 from nudge.robot.spheres import Payload, CollisionSphere, load_spheres, parse_spheres, save_spheres
-from tests._reference import ASSETS, ReferenceRobot, read_spheres
-from tests.conftest import REFERENCE, random_q
+from tests._reference import ASSETS, ReferenceRobot, needs_reference, read_spheres, reference_file
+from tests.conftest import random_q
 
 
-@pytest.mark.skipif(not (REFERENCE / "franka.yml").is_file(), reason="shared reference absent")
+@needs_reference("curobo_franka", "franka.yml")
 def test_curobo_robot_config_loads_as_is(gen):
     """cuRobo's franka.yml (robot_cfg/kinematics/collision_spheres) read as the file says."""
-    links, centres, radii = read_spheres(REFERENCE / "franka.yml")
+    franka = reference_file("curobo_franka", "franka.yml")
+    links, centres, radii = read_spheres(franka)
     assert len(links) == 61
-    spheres = load_spheres(REFERENCE / "franka.yml")
+    spheres = load_spheres(franka)
     assert [s.link for s in spheres] == links
     torch.testing.assert_close(torch.tensor([s.center for s in spheres], dtype=torch.float64), centres, rtol=0, atol=0)
     torch.testing.assert_close(torch.tensor([s.radius for s in spheres], dtype=torch.float64), radii, rtol=0, atol=0)
-    robot = nudge.load_robot("panda", spheres=REFERENCE / "franka.yml")
+    robot = nudge.load_robot("panda", spheres=franka)
     assert robot.n_spheres == 61 and robot.sphere_links == links
     # Placed on the arm: against the reference chain carrying the same file's spheres.
-    ref = ReferenceRobot(ASSETS / "panda" / "panda.urdf", REFERENCE / "franka.yml", {"panda_finger_joint1": 0.04})
+    ref = ReferenceRobot(ASSETS / "panda" / "panda.urdf", franka, {"panda_finger_joint1": 0.04})
     q = random_q(robot, 16, gen)
     torch.testing.assert_close(robot.sphere_centers(q), ref.sphere_centers(q), rtol=0, atol=1e-12)
 

@@ -16,9 +16,10 @@ from nudge.robot.spherize import (
 )
 from nudge.cli import spherize as spherize_cli
 
+from tests._reference import needs_reference, reference_file
+
 REPO = Path(__file__).resolve().parents[2]
 ASSETS = REPO / "src" / "nudge" / "robot" / "assets"
-CUROBO = REPO.parent / "shared" / "reference" / "curobo_franka" / "franka.yml"
 FAST = dict(n_surface=1200, n_candidates=800, n_volume=6000)
 PANDA_SPHERE_LINKS = [f"panda_link{i}" for i in range(8)] + ["panda_hand", "panda_leftfinger", "panda_rightfinger"]
 
@@ -237,14 +238,14 @@ def _pybullet_panda():
     return urdf
 
 
+@needs_reference("curobo_franka", "franka.yml")
 def test_builtin_panda_vs_curobo_on_pybullet_meshes():
     """Ours must cover at least as much as cuRobo's set (margin 0.02) with no more
     over-inflation (margin 0.02) and no more spheres, scored on the same meshes."""
-    if not CUROBO.is_file():
-        pytest.skip(f"cuRobo reference not found at {CUROBO}")
+    curobo = reference_file("curobo_franka", "franka.yml")
     urdf = _pybullet_panda()
     ours = spheres_by_link(load_spheres(ASSETS / "panda" / "spheres.yml"))
-    ref = spheres_by_link(load_spheres(CUROBO))
+    ref = spheres_by_link(load_spheres(curobo))
     links = list(ours)
     meshes = spherize_cli.urdf_collision_meshes(urdf, links)
     kw = dict(n_surface=1500, n_volume=8000, n_directions=48, seed=7)

@@ -30,9 +30,10 @@ import nudge
 from nudge.decoders import JointPose
 from nudge.samplers import DiffusionSchedule, ddim_sample, flow_sample
 from nudge.world import Box
+from tests.conftest import READY as READY_POSE
 
 N, H, SIGMA = 512, 2, 0.03
-READY = torch.tensor([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78], dtype=torch.float64)
+READY = torch.tensor(READY_POSE, dtype=torch.float64)
 
 
 def _modes():
@@ -87,15 +88,10 @@ def _run(kind, guide):
 STEPS = {"paper": None, "gauss-newton": nudge.GaussNewtonStep(gain=2.0, iters=2)}
 
 
-@pytest.fixture(scope="module")
-def robot():
-    return nudge.load_robot("panda")
-
-
-def _hand(robot, q1):
+def _hand(panda, q1):
     q = READY.clone()
     q[0] = q1
-    return robot.ee_pose(q)[:3, 3]
+    return panda.ee_pose(q)[:3, 3]
 
 
 def _box_at(p):
@@ -110,9 +106,9 @@ def _stats(A):
 @pytest.mark.parametrize("step", list(STEPS))
 @pytest.mark.parametrize("schedule", [("last", 3), "all"])
 @pytest.mark.parametrize("kind", ["ddim", "flow"])
-def test_obstacle_between_modes_keeps_proportions_and_means(robot, kind, schedule, step):
-    world = _box_at(_hand(robot, 0.0))  # where the averaged estimate of early steps reaches
-    guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointPose(robot), w=2.0,
+def test_obstacle_between_modes_keeps_proportions_and_means(panda, kind, schedule, step):
+    world = _box_at(_hand(panda, 0.0))  # where the averaged estimate of early steps reaches
+    guide = nudge.Guide(nudge.CollisionCost(panda, world, d_safe=0.03), JointPose(panda), w=2.0,
                         schedule=schedule, step=STEPS[step])
     bare, guided = _run(kind, None), _run(kind, guide)
     assert not torch.equal(bare, guided), "the obstacle must be touched during sampling"
@@ -130,10 +126,10 @@ def test_obstacle_between_modes_keeps_proportions_and_means(robot, kind, schedul
 @pytest.mark.parametrize("step", list(STEPS))
 @pytest.mark.parametrize("schedule", [("last", 3), "all"])
 @pytest.mark.parametrize("kind", ["ddim", "flow"])
-def test_obstacle_over_a_mode_is_left(robot, kind, schedule, step):
-    world = _box_at(_hand(robot, 0.7))
-    cost = nudge.CollisionCost(robot, world, d_safe=0.0)
-    guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointPose(robot), w=2.0,
+def test_obstacle_over_a_mode_is_left(panda, kind, schedule, step):
+    world = _box_at(_hand(panda, 0.7))
+    cost = nudge.CollisionCost(panda, world, d_safe=0.0)
+    guide = nudge.Guide(nudge.CollisionCost(panda, world, d_safe=0.03), JointPose(panda), w=2.0,
                         schedule=schedule, step=STEPS[step])
     bare, guided = _run(kind, None), _run(kind, guide)
     hit_b = float((cost(bare)[0] > 0).double().mean())

@@ -9,6 +9,7 @@ import nudge
 from nudge.decoders import JointDelta, Normalizer
 from nudge.samplers import DiffusionSchedule, ddim_sample, ddpm_sample, flow_sample
 from nudge.world import Box, Union
+from tests.conftest import READY
 
 diffusers = pytest.importorskip("diffusers")
 
@@ -84,7 +85,7 @@ def guide_setup():
     world = Union([Box(center=(0.45, 0.0, 0.45), half_extents=(0.06, 0.08, 0.06))])
     cost = nudge.CollisionCost(robot, world, d_safe=0.03)
     dec = JointDelta(robot, normalizer=Normalizer.from_stats({"min": [-0.05] * 7, "max": [0.05] * 7}))
-    q_t = torch.tensor([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78]).expand(B, 7).contiguous()
+    q_t = torch.tensor(READY).expand(B, 7).contiguous()
     return cost, dec, q_t
 
 

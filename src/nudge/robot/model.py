@@ -45,6 +45,9 @@ class Robot:
             (:meth:`with_tool`), or None (the link frame itself).
         spheres: the collision spheres, in order.
         subsets: named sphere subsets ``{name: [link, ...]}``.
+        poses: named joint configurations (menagerie-style keyframes)
+            ``{name: {joint: value}}``, read by :meth:`pose`; a built-in robot's come from
+            the ``poses:`` mapping of its ``robot.yml``.
     """
 
     def __init__(
@@ -55,6 +58,7 @@ class Robot:
         subsets: dict[str, list[str]] | None = None,
         source: str | None = None,
         T_link_ee: np.ndarray | None = None,
+        poses: dict[str, dict[str, float]] | None = None,
     ):
         self.tree = tree
         self.spheres: tuple[CollisionSphere, ...] = tuple(spheres)
@@ -65,6 +69,7 @@ class Robot:
             raise ValueError(f"ee_link {ee!r} is not a link of {tree.name!r}; links: {tree.link_names}")
         self.ee_link = ee
         self.T_link_ee = _check_tool(T_link_ee)
+        self.poses = _check_poses(tree, poses or {})
         self.kinematics = Kinematics(tree, list(self.spheres))
         self._ee_index = tree.link_names.index(ee)
         self._link_frames = tuple(int(f) for f in tree.link_frame)
@@ -127,6 +132,24 @@ class Robot:
     def __repr__(self) -> str:
         return (f"Robot({self.name!r}, n_q={self.n_q}, spheres={self.n_spheres}, "
                 f"ee_link={self.ee_link!r}, base_link={self.base_link!r})")
+
+    def pose(self, name: str, dtype: torch.dtype = torch.float64,
+             device: torch.device | str | None = None) -> torch.Tensor:
+        """The named joint configuration ``q [n_q]`` (see :attr:`poses`), e.g. ``"ready"``.
+
+        Raises:
+            ValueError: an unknown name (lists the robot's poses), or a pose that gives no
+                value for one of :attr:`joint_names` (a joint unlocked by the caller that
+                the pose does not know).
+        """
+        if name not in self.poses:
+            known = f"poses: {sorted(self.poses)}" if self.poses else "it has no named poses"
+            raise ValueError(f"unknown pose {name!r} for {self.name!r}; {known}")
+        values = self.poses[name]
+        missing = [j for j in self.joint_names if j not in values]
+        if missing:
+            raise ValueError(f"pose {name!r} of {self.name!r} gives no value for joints {missing}")
+        return torch.tensor([values[j] for j in self.joint_names], dtype=dtype, device=device)
 
     # ----------------------------------------------------------------- checks
     def check_q(self, q: object, name: str = "q") -> torch.Tensor:
@@ -236,7 +259,7 @@ class Robot:
             new = load_spheres(spheres)
         else:
             new = list(spheres)
-        return Robot(self.tree, new, self.ee_link, self.subsets, self.source, self.T_link_ee)
+        return Robot(self.tree, new, self.ee_link, self.subsets, self.source, self.T_link_ee, self.poses)
 
     def with_payload(self, payload: Payload) -> "Robot":
         """A robot that also carries ``payload`` (extra spheres on ``payload.link``).
@@ -247,7 +270,7 @@ class Robot:
         if payload.link not in self.link_names:
             raise ValueError(f"payload link {payload.link!r} is not a link of {self.name!r}")
         return Robot(self.tree, [*self.spheres, *payload.to_spheres()], self.ee_link,
-                     self.subsets, self.source, self.T_link_ee)
+                     self.subsets, self.source, self.T_link_ee, self.poses)
 
     def with_tool(self, link: str, T_link_tool) -> "Robot":
         """A robot whose end effector is a tool frame rigidly attached to ``link``.
@@ -259,7 +282,7 @@ class Robot:
         """
         if link not in self.link_names:
             raise ValueError(f"unknown link {link!r}; links: {self.link_names}")
-        return Robot(self.tree, self.spheres, link, self.subsets, self.source, T_link_tool)
+        return Robot(self.tree, self.spheres, link, self.subsets, self.source, T_link_tool, self.poses)
 
     def save_spheres(self, path: str | Path, header: str | None = None) -> None:
         """Write this robot's spheres as a cuRobo-compatible YAML file."""
@@ -275,7 +298,7 @@ def _check_tool(T) -> np.ndarray | None:
     """``T_link_ee`` as a float64 ``[4, 4]`` rigid transform, or None."""
     if T is None:
         return None
-    T = np.array(T.detach().cpu() if isinstance(T, torch.Tensor) else T, dtype=np.float64)
+    T = np.array(T.detach().cpu().numpy() if isinstance(T, torch.Tensor) else T, dtype=np.float64)
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise ValueError(f"T_link_tool must be a finite [4, 4] transform, got shape {T.shape}")
     R = T[:3, :3]
@@ -283,6 +306,50 @@ def _check_tool(T) -> np.ndarray | None:
             np.abs(T[3] - [0, 0, 0, 1]).max() > 0:
         raise ValueError("T_link_tool must be a rigid transform: orthonormal rotation (det 1) and last row 0 0 0 1")
     return T
+
+
+def _check_poses(tree: KinematicTree, poses: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
+    """``{name: {joint: value}}`` checked: finite numbers within the joints' limits.
+
+    A pose may also name joints that are not in ``q`` (locked ones); only the robot's
+    actuated joints are checked against their limits.
+    """
+    limits = {j.name: (j.lower, j.upper) for j in tree.joints}
+    out = {}
+    for name, values in poses.items():
+        if not isinstance(name, str) or not isinstance(values, dict):
+            raise ValueError(f"pose {name!r} of {tree.name!r} must be a name and a {{joint: value}} mapping")
+        clean = {}
+        for joint, v in values.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise ValueError(f"pose {name!r} of {tree.name!r}: joint {joint!r} = {v!r} is not a finite number")
+            if joint in limits and not limits[joint][0] <= v <= limits[joint][1]:
+                lo, hi = limits[joint]
+                raise ValueError(f"pose {name!r} of {tree.name!r}: joint {joint!r} = {v} is outside "
+                                 f"its limits [{lo}, {hi}]")
+            clean[str(joint)] = float(v)
+        out[name] = clean
+    return out
+
+
+def _builtin_poses(name: str, joints: list[JointInfo], meta: dict) -> dict[str, dict[str, float]]:
+    """The ``poses:`` mapping of a built-in's ``robot.yml`` as ``{name: {joint: value}}``.
+
+    Each pose lists one value per joint of ``joints``, the built-in's default ``q`` (its own
+    ``locked_joints``), in ``q`` order; the locked joints keep their ``robot.yml`` values,
+    so a pose still applies when the caller unlocks them.
+    """
+    poses = meta.get("poses") or {}
+    if not poses:
+        return {}
+    locked = meta.get("locked_joints") or {}
+    out = {}
+    for pose, values in poses.items():
+        if not isinstance(values, list) or len(values) != len(joints):
+            raise ValueError(f"pose {pose!r} in {name!r}'s robot.yml must list {len(joints)} values "
+                             f"(joints {[j.name for j in joints]}), got {values!r}")
+        out[pose] = {**dict(zip((j.name for j in joints), values)), **locked}
+    return out
 
 
 def _cast(T: np.ndarray, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -327,7 +394,8 @@ def load_robot(
             (non-finite numbers included, naming the joint and attribute), a URDF over
             ``max_urdf_bytes``, a non-finite locked joint value, a sphere file that is
             unreadable or holds non-finite numbers, spheres on a missing link, unknown
-            ``ee_link`` or subset (lists the subsets).
+            ``ee_link`` or subset (lists the subsets), a built-in's named pose with the
+            wrong number of values or outside the joint limits.
     """
     subsets: dict[str, list[str]] = {}
     name = str(name_or_urdf)
@@ -344,12 +412,16 @@ def load_robot(
         wants_default = spheres is None or (isinstance(spheres, str) and spheres in subsets)
         default = load_spheres(folder / meta["spheres"]) if wants_default and meta.get("spheres") else []
         ee_link = ee_link or meta.get("ee_link")
+        default_joints = (tree if locked_joints is None else
+                          parse_urdf(folder / meta["urdf"], meta.get("locked_joints") or {})).joints
+        poses = _builtin_poses(name, default_joints, meta)
         source = name
     else:
         tree = parse_urdf(name, locked_joints, max_bytes=max_urdf_bytes)
         default = []
+        poses = {}
         source = name
-    robot = Robot(tree, default, ee_link, subsets, source)
+    robot = Robot(tree, default, ee_link, subsets, source, poses=poses)
     if spheres is not None:
         robot = robot.with_spheres(spheres)
     if payload is not None:

@@ -25,7 +25,6 @@ import torch
 import nudge
 from nudge.world import Box
 
-READY = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78], dtype=np.float32)
 BOX = {"center": (0.45, 0.0, 0.45), "half_extents": (0.3, 0.3, 0.3)}  # the arm is always near it
 
 
@@ -34,6 +33,7 @@ class PandaBoxEnv(gym.Env):
 
     def __init__(self, render_mode: str = "rgb_array"):
         self.robot = nudge.load_robot("panda")
+        self.ready = self.robot.pose("ready").numpy().astype(np.float32)
         self.cost = nudge.CollisionCost(self.robot, Box(**BOX), d_safe=0.0)
         lo, hi = (np.asarray(v, dtype=np.float32) for v in (self.robot.lower_limits, self.robot.upper_limits))
         self.lo, self.hi = lo, hi
@@ -43,7 +43,7 @@ class PandaBoxEnv(gym.Env):
             "pixels": gym.spaces.Box(0, 255, shape=(64, 64, 3), dtype=np.uint8)})
         self.action_space = gym.spaces.Box(lo, hi, dtype=np.float32)
         self.render_mode = render_mode
-        self.q = READY.copy()
+        self.q = self.ready.copy()
         self.last_cost = 0.0
 
     def _obs(self):
@@ -52,7 +52,7 @@ class PandaBoxEnv(gym.Env):
 
     def reset(self, seed=None, options=None):
         super().reset(seed=seed)
-        self.q = READY + self.np_random.uniform(-0.05, 0.05, 7).astype(np.float32)
+        self.q = self.ready + self.np_random.uniform(-0.05, 0.05, 7).astype(np.float32)
         self.last_cost = 0.0
         return self._obs(), {"is_success": False}
 
