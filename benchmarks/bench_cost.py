@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     grid = [(16, 1)] if args.quick else [(h, b) for h in (16, 50) for b in (1, 8, 64)]
     repeats = 20 if args.quick else args.repeats
     gen = torch.Generator().manual_seed(0)
-    ready = torch.tensor([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78])
+    ready = robot.pose("ready", dtype=torch.float32)
     rows = []
     for scene_name, world in scenes().items():
         cost = nudge.CollisionCost(robot, world, d_safe=d_safe)

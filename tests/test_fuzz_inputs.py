@@ -22,7 +22,7 @@ from nudge.decoders import JointDelta
 from nudge.robot.description import parse_urdf
 from nudge.robot.spheres import load_spheres
 from nudge.world import Box, Capsule, Cylinder, HalfSpace, Sphere, Transform, Union
-from tests.conftest import READY
+from tests.conftest import READY, seeded
 
 F32_MAX = float(torch.finfo(torch.float32).max)
 PANDA_URDF = Path(nudge.__file__).parent / "robot" / "assets" / "panda" / "panda.urdf"
@@ -45,7 +45,7 @@ def _ordinary(rng: random.Random, scale: float = 1.0) -> float:
 def scene():
     robot = nudge.load_robot("panda")
     world = Union([Box((0.45, 0.0, 0.45), (0.06, 0.08, 0.06)), Sphere((0.3, 0.2, 0.6), 0.08)])
-    g = torch.Generator().manual_seed(0)
+    g = seeded(0)
     q_t = torch.tensor(READY).expand(8, 7) + 0.3 * torch.randn(8, 7, generator=g)
     return robot, world, q_t
 
@@ -90,7 +90,7 @@ def test_fuzz_weights(scene):
 def test_fuzz_costs(scene):
     robot, world, q_t = scene
     rng = random.Random(2)
-    g = torch.Generator().manual_seed(2)
+    g = seeded(2)
     q = q_t[:, None, :] + 0.2 * torch.randn(8, 6, 7, generator=g)
     deep = Union([Sphere((0.0, 0.0, 0.5), 1e15), world])  # the robot deep inside a huge ball
     for i in range(200):
@@ -146,7 +146,7 @@ def test_fuzz_primitives():
             continue
         built.append(sdf)
     assert len(built) >= 40
-    g = torch.Generator().manual_seed(3)
+    g = seeded(3)
     dirs = torch.nn.functional.normalize(torch.randn(64, 3, generator=g, dtype=torch.float64), dim=-1)
     scales = 10.0 ** torch.empty(64, 1, dtype=torch.float64).uniform_(-3, 30, generator=g)
     P = dirs * scales

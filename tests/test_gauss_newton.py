@@ -17,7 +17,7 @@ from nudge.decoders import EEFDelta, JointDelta, JointPose
 from nudge.samplers import DiffusionSchedule, ddim_sample, ddpm_sample, flow_sample
 from nudge.world import Box, Union
 from tests._syncs import CountSyncs
-from tests.conftest import READY
+from tests.conftest import READY, seeded
 from tests.test_guidance import setup  # noqa: F401  (the guide tests' scene, a pytest fixture)
 
 GN = nudge.GaussNewtonStep
@@ -44,7 +44,7 @@ def test_gradient_and_step_against_finite_differences_float64(setup):
     guide = nudge.Guide(cost, dec, w=10.0, step=GN())
     _, info = guide(A, q_t, step=2, num_steps=10)
     hit = info.cost_before > 0
-    g = torch.Generator().manual_seed(3)
+    g = seeded(3)
     eps = 1e-6
     directions = [torch.randn(A.shape, generator=g, dtype=torch.float64) for _ in range(3)]
     directions.append(-info.step_size[:, None, None] * info.grad)  # along the step itself
@@ -125,7 +125,7 @@ def test_weight_zero_reproduces_the_unguided_samplers_exactly(setup, sampler):
     robot, cost, _, _, _ = setup
     dec = JointDelta(robot, action_scale=0.05)
     q_t = torch.tensor(READY).expand(3, 7).contiguous()
-    noise = torch.randn(3, 8, 7, generator=torch.Generator().manual_seed(5))
+    noise = torch.randn(3, 8, 7, generator=seeded(5))
 
     def denoiser(x, t, cond):
         return 0.3 * x + 0.1
@@ -135,7 +135,7 @@ def test_weight_zero_reproduces_the_unguided_samplers_exactly(setup, sampler):
             return flow_sample(denoiser, None, q_t, guide, 6, noise=noise)
         sched = DiffusionSchedule.from_betas(100, clip_sample=True)
         fn = ddim_sample if sampler == "ddim" else ddpm_sample
-        kw = {} if sampler == "ddim" else {"generator": torch.Generator().manual_seed(1)}
+        kw = {} if sampler == "ddim" else {"generator": seeded(1)}
         return fn(denoiser, None, q_t, guide, 6, schedule=sched, noise=noise, **kw)
 
     bare = run(None)
@@ -168,7 +168,7 @@ def test_it_lowers_the_cost_through_every_sampler_and_decoder(kind, sampler):
         return (x - a.sqrt() * target) / (1 - a).sqrt()
 
     sched = DiffusionSchedule.from_betas(100, clip_sample=False)
-    noise = torch.randn(target.shape, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    noise = torch.randn(target.shape, generator=seeded(2), dtype=torch.float64)
     guide = nudge.Guide(cost, dec, w=1e3, step=GN(gain=1.5, iters=2))
 
     def run(g):

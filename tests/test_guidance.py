@@ -10,7 +10,7 @@ import torch
 import nudge
 from nudge.decoders import JointDelta, Normalizer
 from nudge.world import Box, Union
-from tests.conftest import READY, cuda
+from tests.conftest import READY, cuda, seeded
 
 
 
@@ -21,7 +21,7 @@ def setup():
     cost = nudge.CollisionCost(robot, world, d_safe=0.03)
     stats = {"min": [-0.05] * 7 + [0.0], "max": [0.05] * 7 + [1.0]}
     dec = JointDelta(robot, action_dim=8, normalizer=Normalizer.from_stats(stats, "min_max"))
-    g = torch.Generator().manual_seed(0)
+    g = seeded(0)
     A = 0.5 * torch.randn(4, 16, 8, generator=g, dtype=torch.float64)
     q_t = torch.tensor(READY, dtype=torch.float64).expand(4, 7) + 0.2 * torch.randn(4, 7, generator=g,
                                                                                        dtype=torch.float64)
@@ -143,7 +143,7 @@ def test_a_fresh_guide_compiles_first_under_inference_mode(step):
     guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointDelta(robot, action_scale=0.05), w=1.0,
                         step=step)
     step = torch.compile(lambda a, q: guide(a, q, 1, 10)[0], dynamic=False)
-    g = torch.Generator().manual_seed(1)
+    g = seeded(1)
     A = torch.randn(2, 16, 7, generator=g)
     q_t = torch.tensor(READY).expand(2, 7).contiguous()
     with torch.inference_mode():

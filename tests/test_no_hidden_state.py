@@ -21,7 +21,7 @@ from nudge.decoders import EEFDelta, EEFPose, JointDelta, JointPose, Normalizer
 from nudge.samplers import ddim_sample, ddpm_sample, flow_sample
 from nudge.world import Box, Union
 from tests._syncs import CountSyncs
-from tests.conftest import READY
+from tests.conftest import READY, seeded
 
 diffusers = pytest.importorskip("diffusers")
 
@@ -33,7 +33,7 @@ def scene():
     robot = nudge.load_robot("panda")
     world = Union([Box(center=(0.56, 0.0, 0.41), half_extents=(0.03, 0.08, 0.06))])  # in the hand's way along +x
     cost = nudge.CollisionCost(robot, world, d_safe=0.03)
-    g = torch.Generator().manual_seed(0)
+    g = seeded(0)
     q_t = torch.tensor(READY).expand(B, 7) + 0.02 * torch.randn(B, 7, generator=g)
     return robot, cost, q_t
 
@@ -79,7 +79,7 @@ class TowardTarget:
 
 def _run(sampler, decoder, target, cost, q_t, trace: bool):
     guide = nudge.Guide(cost, decoder, w=0.05)
-    noise = torch.randn(B, H, target.shape[-1], generator=torch.Generator().manual_seed(3))
+    noise = torch.randn(B, H, target.shape[-1], generator=seeded(3))
     if sampler == "flow":
         return flow_sample(TowardTarget(target, "flow"), None, q_t, guide, K, noise=noise, return_trace=trace)
     sched = diffusers.DDIMScheduler(num_train_timesteps=100, prediction_type="sample", clip_sample=False)
@@ -88,7 +88,7 @@ def _run(sampler, decoder, target, cost, q_t, trace: bool):
         if sampler == "ddpm":
             sched = diffusers.DDPMScheduler(num_train_timesteps=100, prediction_type="sample", clip_sample=False)
         return fn(TowardTarget(target, "diffusion"), None, q_t, guide, K, schedule=sched, noise=noise,
-                  generator=torch.Generator().manual_seed(4), return_trace=trace)
+                  generator=seeded(4), return_trace=trace)
     from nudge.integrations.diffusers import GuidedScheduler
 
     guided = GuidedScheduler(sched, guide, q_t)

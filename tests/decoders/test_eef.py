@@ -11,7 +11,7 @@ from nudge import rotations
 from nudge.decoders.eef import EEFDelta, EEFPose
 from nudge.ik import IKConfig
 from nudge.world import Box, Union
-from tests.conftest import READY, central_fd, chain_gradient
+from tests.conftest import READY, central_fd, chain_gradient, seeded
 
 TIGHT = IKConfig(tol_pos=1e-12, tol_rot=1e-12, max_iters=200, damping=1e-7)
 
@@ -57,7 +57,7 @@ def _actions(robot, kind, rep, frame, q_t, T):
 @pytest.mark.parametrize("kind,rep,frame", CASES)
 def test_ik_reaches_the_commanded_poses(name, kind, rep, frame):
     robot = nudge.load_robot(name)
-    gen = torch.Generator().manual_seed(4)
+    gen = seeded(4)
     lo, hi = robot.lower_limits.clamp(-2, 2), robot.upper_limits.clamp(-2, 2)
     q_t = (lo + (hi - lo) * (0.3 + 0.4 * torch.rand(robot.n_q, generator=gen, dtype=torch.float64)))[None]
     _, T = _path(robot, 12, gen, q_t[:, None])
@@ -75,7 +75,7 @@ def test_pullback_matches_finite_differences(kind, rep, frame):
     """UR5e (6 DOF: the IK solution is locally unique, so FD of the solver is well defined)."""
     robot = nudge.load_robot("ur5e")
     q_t = torch.tensor([[0.3, -1.2, 1.5, -1.6, -1.4, 0.2]], dtype=torch.float64)
-    gen = torch.Generator().manual_seed(5)
+    gen = seeded(5)
     q_path, T = _path(robot, 5, gen, q_t[:, None])
     # A box where the wrist passes, so the hinge is active on several steps.
     # Off-centre, so no sphere centre sits on the box's medial planes (non-smooth there).

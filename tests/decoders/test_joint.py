@@ -8,11 +8,11 @@ import torch
 import nudge
 from nudge.decoders import JointDelta, JointPose, Normalizer
 from nudge.world import Box, Union
-from tests.conftest import READY, central_fd, chain_gradient
+from tests.conftest import READY, central_fd, chain_gradient, seeded
 
 
 def _stats(d):
-    g = torch.Generator().manual_seed(3)
+    g = seeded(3)
     lo = -0.1 - torch.rand(d, generator=g, dtype=torch.float64)
     return {"min": lo, "max": lo + 0.2 + torch.rand(d, generator=g, dtype=torch.float64)}
 
@@ -43,7 +43,7 @@ def test_pullback_matches_finite_differences_through_the_chain(panda, cls):
     norm = Normalizer.from_stats(_stats(8), "min_max")
     dec = cls(panda, action_dim=8, normalizer=norm)
     q_t = torch.tensor([READY], dtype=torch.float64)
-    g = torch.Generator().manual_seed(1)
+    g = seeded(1)
     if cls is JointPose:
         A = norm.normalize(torch.cat([q_t.expand(6, 7), torch.zeros(6, 1, dtype=torch.float64)], -1))[None]
         A = A + 0.4 * torch.randn(1, 6, 8, generator=g, dtype=torch.float64)

@@ -63,3 +63,12 @@ def test_a_pose_outside_the_joint_limits_is_refused_at_load():
     partial = Robot(tree, poses={"arm_only": {"panda_joint1": 0.0}})
     with pytest.raises(ValueError, match=r"pose 'arm_only' of 'panda' gives no value for joints \['panda_joint2'"):
         partial.pose("arm_only")
+
+
+def test_a_robot_yml_pose_must_give_one_value_per_joint():
+    from nudge.robot.model import _builtin_poses
+
+    joints = nudge.load_robot("panda").joints
+    assert _builtin_poses("panda", joints, {"poses": {"ready": list(READY)}})["ready"]["panda_joint7"] == READY[6]
+    with pytest.raises(ValueError, match=r"pose 'short' in 'panda''s robot.yml must list 7 values"):
+        _builtin_poses("panda", joints, {"poses": {"short": [0.0, 0.1]}})

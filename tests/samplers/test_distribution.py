@@ -30,7 +30,7 @@ import nudge
 from nudge.decoders import JointPose
 from nudge.samplers import DiffusionSchedule, ddim_sample, flow_sample
 from nudge.world import Box
-from tests.conftest import READY as READY_POSE
+from tests.conftest import READY as READY_POSE, seeded
 
 N, H, SIGMA = 512, 2, 0.03
 READY = torch.tensor(READY_POSE, dtype=torch.float64)
@@ -78,7 +78,7 @@ def gmm_velocity(x, t, cond):
 
 def _run(kind, guide):
     robot_q = READY.expand(N, 7)
-    noise = torch.randn(N, H, 7, generator=torch.Generator().manual_seed(11), dtype=torch.float64)
+    noise = torch.randn(N, H, 7, generator=seeded(11), dtype=torch.float64)
     if kind == "ddim":
         sched = DiffusionSchedule.from_betas(100, clip_sample=False)
         return ddim_sample(GmmEps(sched), None, robot_q, guide, 10, schedule=sched, noise=noise)

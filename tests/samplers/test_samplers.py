@@ -9,7 +9,7 @@ import nudge
 from nudge.decoders import JointDelta, Normalizer
 from nudge.samplers import DiffusionSchedule, ddim_sample, ddpm_sample, flow_sample
 from nudge.world import Box, Union
-from tests.conftest import READY
+from tests.conftest import READY, seeded
 
 diffusers = pytest.importorskip("diffusers")
 
@@ -20,7 +20,7 @@ class ToyDenoiser:
     """A fixed smooth nonlinear map of (x, t): enough to exercise every coefficient."""
 
     def __init__(self, seed=0, dtype=torch.float32):
-        g = torch.Generator().manual_seed(seed)
+        g = seeded(seed)
         self.W = (0.3 * torch.randn(D, D, generator=g)).to(dtype)
         self.b = (0.1 * torch.randn(H, D, generator=g)).to(dtype)
 
@@ -30,7 +30,7 @@ class ToyDenoiser:
 
 
 def _noise(seed=1, dtype=torch.float32):
-    return torch.randn(B, H, D, generator=torch.Generator().manual_seed(seed), dtype=dtype)
+    return torch.randn(B, H, D, generator=seeded(seed), dtype=dtype)
 
 
 def _diffusers_loop(sch, denoiser, noise, cond, K, gen=None, **step_kw):
@@ -48,9 +48,9 @@ def test_ddim_matches_diffusers(prediction_type, eta):
     sch = diffusers.DDIMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True,
                                   prediction_type=prediction_type)
     den, noise = ToyDenoiser(), _noise()
-    ref = _diffusers_loop(sch, den, noise, 0.5, 10, torch.Generator().manual_seed(7), eta=eta)
+    ref = _diffusers_loop(sch, den, noise, 0.5, 10, seeded(7), eta=eta)
     ours = ddim_sample(den, 0.5, num_steps=10, schedule=sch, eta=eta, noise=noise,
-                       generator=torch.Generator().manual_seed(7))
+                       generator=seeded(7))
     torch.testing.assert_close(ours, ref, rtol=1e-6, atol=1e-6)
 
 
@@ -61,8 +61,8 @@ def test_ddpm_matches_diffusers_and_own_schedule_matches_theirs(beta_schedule):
     own = DiffusionSchedule.from_betas(100, beta_schedule=beta_schedule)
     torch.testing.assert_close(own.alphas_cumprod, sch.alphas_cumprod, rtol=0, atol=0)
     den, noise = ToyDenoiser(), _noise()
-    ref = _diffusers_loop(sch, den, noise, 0.0, 100, torch.Generator().manual_seed(3))
-    ours = ddpm_sample(den, 0.0, num_steps=100, schedule=own, noise=noise, generator=torch.Generator().manual_seed(3))
+    ref = _diffusers_loop(sch, den, noise, 0.0, 100, seeded(3))
+    ours = ddpm_sample(den, 0.0, num_steps=100, schedule=own, noise=noise, generator=seeded(3))
     torch.testing.assert_close(ours, ref, rtol=1e-5, atol=1e-5)
 
 
@@ -102,11 +102,11 @@ def test_weight_zero_reproduces_the_unguided_twin_exactly(name, guide_parts):
     cost, dec, q_t = guide_parts
     run = SAMPLERS[name]
     den, noise = ToyDenoiser(), _noise()
-    bare = run(den, noise=noise, generator=torch.Generator().manual_seed(5))
-    off = run(den, noise=noise, generator=torch.Generator().manual_seed(5), q_t=q_t,
+    bare = run(den, noise=noise, generator=seeded(5))
+    off = run(den, noise=noise, generator=seeded(5), q_t=q_t,
               guide=nudge.Guide(cost, dec, w=0.0))
     assert torch.equal(bare, off)
-    on, trace = run(den, noise=noise, generator=torch.Generator().manual_seed(5), q_t=q_t,
+    on, trace = run(den, noise=noise, generator=seeded(5), q_t=q_t,
                     guide=nudge.Guide(cost, dec, w=0.05), return_trace=True)
     assert not torch.equal(bare, on)
     assert len(trace.A0_hat) == len(trace.x) and trace.steps[0] > trace.steps[-1] == 1
@@ -120,8 +120,8 @@ def test_generator_makes_sampling_deterministic_and_inference_mode_works(name, g
     den = ToyDenoiser()
     guide = nudge.Guide(cost, dec, w=0.05)
     with torch.inference_mode():
-        a = run(den, shape=(B, H, D), generator=torch.Generator().manual_seed(9), q_t=q_t, guide=guide)
-    b = run(den, shape=(B, H, D), generator=torch.Generator().manual_seed(9), q_t=q_t, guide=guide)
+        a = run(den, shape=(B, H, D), generator=seeded(9), q_t=q_t, guide=guide)
+    b = run(den, shape=(B, H, D), generator=seeded(9), q_t=q_t, guide=guide)
     assert torch.equal(a, b)
 
 
