@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pickle
+
 import pytest
 import torch
 
@@ -38,6 +40,9 @@ def test_the_poses_survive_the_robot_variants_and_unlocked_joints():
     for variant in (robot.with_spheres("arm"), robot.with_tool("panda_hand", torch.eye(4, dtype=torch.float64)),
                     nudge.load_robot("panda", spheres="arm_hand")):
         assert torch.equal(variant.pose("ready"), robot.pose("ready"))
+    assert torch.equal(pickle.loads(pickle.dumps(robot)).pose("ready"), robot.pose("ready"))
+    robot.poses["ready"]["panda_joint1"] = 1.0  # a copy: the robot is immutable
+    assert robot.pose("ready")[0] == 0.0
     unlocked = nudge.load_robot("panda", locked_joints={})
     assert unlocked.n_q == 8
     assert torch.equal(unlocked.pose("ready"), torch.tensor([*READY, 0.04], dtype=torch.float64))

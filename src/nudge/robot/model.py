@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -45,7 +46,7 @@ class Robot:
             (:meth:`with_tool`), or None (the link frame itself).
         spheres: the collision spheres, in order.
         subsets: named sphere subsets ``{name: [link, ...]}``.
-        poses: named joint configurations (menagerie-style keyframes)
+        poses: named joint configurations (menagerie-style keyframes), a copy
             ``{name: {joint: value}}``, read by :meth:`pose`; a built-in robot's come from
             the ``poses:`` mapping of its ``robot.yml``.
     """
@@ -58,7 +59,7 @@ class Robot:
         subsets: dict[str, list[str]] | None = None,
         source: str | None = None,
         T_link_ee: np.ndarray | None = None,
-        poses: dict[str, dict[str, float]] | None = None,
+        poses: Mapping[str, Mapping[str, float]] | None = None,
     ):
         self.tree = tree
         self.spheres: tuple[CollisionSphere, ...] = tuple(spheres)
@@ -69,7 +70,7 @@ class Robot:
             raise ValueError(f"ee_link {ee!r} is not a link of {tree.name!r}; links: {tree.link_names}")
         self.ee_link = ee
         self.T_link_ee = _check_tool(T_link_ee)
-        self.poses = _check_poses(tree, poses or {})
+        self._poses = _check_poses(tree, poses or {})
         self.kinematics = Kinematics(tree, list(self.spheres))
         self._ee_index = tree.link_names.index(ee)
         self._link_frames = tuple(int(f) for f in tree.link_frame)
@@ -133,6 +134,10 @@ class Robot:
         return (f"Robot({self.name!r}, n_q={self.n_q}, spheres={self.n_spheres}, "
                 f"ee_link={self.ee_link!r}, base_link={self.base_link!r})")
 
+    @property
+    def poses(self) -> dict[str, dict[str, float]]:
+        return {name: dict(values) for name, values in self._poses.items()}
+
     def pose(self, name: str, dtype: torch.dtype = torch.float64,
              device: torch.device | str | None = None) -> torch.Tensor:
         """The named joint configuration ``q [n_q]`` (see :attr:`poses`), e.g. ``"ready"``.
@@ -142,10 +147,10 @@ class Robot:
                 value for one of :attr:`joint_names` (a joint unlocked by the caller that
                 the pose does not know).
         """
-        if name not in self.poses:
-            known = f"poses: {sorted(self.poses)}" if self.poses else "it has no named poses"
+        if name not in self._poses:
+            known = f"poses: {sorted(self._poses)}" if self._poses else "it has no named poses"
             raise ValueError(f"unknown pose {name!r} for {self.name!r}; {known}")
-        values = self.poses[name]
+        values = self._poses[name]
         missing = [j for j in self.joint_names if j not in values]
         if missing:
             raise ValueError(f"pose {name!r} of {self.name!r} gives no value for joints {missing}")
@@ -259,7 +264,7 @@ class Robot:
             new = load_spheres(spheres)
         else:
             new = list(spheres)
-        return Robot(self.tree, new, self.ee_link, self.subsets, self.source, self.T_link_ee, self.poses)
+        return Robot(self.tree, new, self.ee_link, self.subsets, self.source, self.T_link_ee, self._poses)
 
     def with_payload(self, payload: Payload) -> "Robot":
         """A robot that also carries ``payload`` (extra spheres on ``payload.link``).
@@ -270,7 +275,7 @@ class Robot:
         if payload.link not in self.link_names:
             raise ValueError(f"payload link {payload.link!r} is not a link of {self.name!r}")
         return Robot(self.tree, [*self.spheres, *payload.to_spheres()], self.ee_link,
-                     self.subsets, self.source, self.T_link_ee, self.poses)
+                     self.subsets, self.source, self.T_link_ee, self._poses)
 
     def with_tool(self, link: str, T_link_tool) -> "Robot":
         """A robot whose end effector is a tool frame rigidly attached to ``link``.
@@ -282,7 +287,7 @@ class Robot:
         """
         if link not in self.link_names:
             raise ValueError(f"unknown link {link!r}; links: {self.link_names}")
-        return Robot(self.tree, self.spheres, link, self.subsets, self.source, T_link_tool, self.poses)
+        return Robot(self.tree, self.spheres, link, self.subsets, self.source, T_link_tool, self._poses)
 
     def save_spheres(self, path: str | Path, header: str | None = None) -> None:
         """Write this robot's spheres as a cuRobo-compatible YAML file."""
@@ -308,8 +313,8 @@ def _check_tool(T) -> np.ndarray | None:
     return T
 
 
-def _check_poses(tree: KinematicTree, poses: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
-    """``{name: {joint: value}}`` checked: finite numbers within the joints' limits.
+def _check_poses(tree: KinematicTree, poses: Mapping[str, Mapping[str, float]]) -> dict[str, dict[str, float]]:
+    """``{name: {joint: value}}`` checked (finite numbers within the joints' limits), copied.
 
     A pose may also name joints that are not in ``q`` (locked ones); only the robot's
     actuated joints are checked against their limits.
@@ -317,7 +322,7 @@ def _check_poses(tree: KinematicTree, poses: dict[str, dict[str, float]]) -> dic
     limits = {j.name: (j.lower, j.upper) for j in tree.joints}
     out = {}
     for name, values in poses.items():
-        if not isinstance(name, str) or not isinstance(values, dict):
+        if not isinstance(name, str) or not isinstance(values, Mapping):
             raise ValueError(f"pose {name!r} of {tree.name!r} must be a name and a {{joint: value}} mapping")
         clean = {}
         for joint, v in values.items():
