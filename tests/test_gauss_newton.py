@@ -17,7 +17,7 @@ from nudge.decoders import EEFDelta, JointDelta, JointPose
 from nudge.samplers import DiffusionSchedule, ddim_sample, ddpm_sample, flow_sample
 from nudge.world import Box, Union
 from tests._syncs import CountSyncs
-from tests.conftest import READY, seeded
+from tests.conftest import READY, central_fd, seeded
 from tests.test_guidance import setup  # noqa: F401  (the guide tests' scene, a pytest fixture)
 
 GN = nudge.GaussNewtonStep
@@ -45,13 +45,12 @@ def test_gradient_and_step_against_finite_differences_float64(setup):
     _, info = guide(A, q_t, step=2, num_steps=10)
     hit = info.cost_before > 0
     g = seeded(3)
-    eps = 1e-6
     directions = [torch.randn(A.shape, generator=g, dtype=torch.float64) for _ in range(3)]
     directions.append(-info.step_size[:, None, None] * info.grad)  # along the step itself
     for d in directions:
         d = d.clone()
         d[..., 7] = 0.0  # the gripper dimension passes through with zero gradient
-        fd = (guide.evaluate(A + eps * d, q_t).cost - guide.evaluate(A - eps * d, q_t).cost) / (2 * eps)
+        fd = central_fd(lambda t: guide.evaluate(A + t * d, q_t).cost, torch.zeros((), dtype=torch.float64))
         an = (info.grad * d).flatten(1).sum(-1)
         torch.testing.assert_close(fd[hit], an[hit], rtol=1e-5, atol=1e-9)
     # along the step the first-order decrease is 2C: the Polyak step predicts the residual norm's zero

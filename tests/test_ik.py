@@ -11,7 +11,7 @@ import nudge
 from nudge.ik import IKConfig, IKResult, ik_pullback, solve_ik, solve_ik_sequence
 from nudge.rotations import axis_angle_to_matrix
 
-from tests.conftest import cuda, random_q
+from tests.conftest import central_fd, cuda, random_q
 
 D = torch.float64
 HOME = {"panda": [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785],
@@ -211,14 +211,7 @@ def test_pullback_equals_finite_differences_of_converged_ik_ur5e(ur5e, gen):
             continue  # near-singular: the FD of the solution map is ill-conditioned
         T = ur5e.ee_pose(q)
         g = torch.randn(6, generator=gen, dtype=D)
-        h = 1e-6
-        fd = torch.zeros(6, dtype=D)
-        for k in range(6):
-            e = torch.zeros(6, dtype=D)
-            e[k] = h
-            qp = solve_ik(ur5e, _perturbed(T, e), q, tight).q
-            qm = solve_ik(ur5e, _perturbed(T, -e), q, tight).q
-            fd[k] = g @ (qp - qm) / (2 * h)
+        fd = central_fd(lambda e: g @ solve_ik(ur5e, _perturbed(T, e), q, tight).q, torch.zeros(6, dtype=D))
         an = ik_pullback(ur5e, q, g, damping=1e-7)
         assert (an - fd).norm() / fd.norm() < 1e-5
         checked += 1

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from nudge import rotations as rot
+from tests.conftest import central_fd
 
 D = torch.float64
 # Angles that exercise the special cases: 0, Taylor branches, generic, near pi, pi.
@@ -30,15 +31,10 @@ def vee(M: torch.Tensor) -> torch.Tensor:
 
 def fd_omega(rep: str, a: torch.Tensor, frame: str, h: float = 1e-6) -> torch.Tensor:
     """Central differences of ``R(a)``: ``vee(dR R^T)`` (space) or ``vee(R^T dR)`` (body)."""
-    R = rot.to_matrix(rep, a)
-    cols = []
-    for i in range(a.shape[-1]):
-        e = torch.zeros_like(a)
-        e[..., i] = h
-        dR = (rot.to_matrix(rep, a + e) - rot.to_matrix(rep, a - e)) / (2 * h)
-        M = dR @ R.transpose(-1, -2) if frame == "space" else R.transpose(-1, -2) @ dR
-        cols.append(vee(M))
-    return torch.stack(cols, dim=-1)
+    R = rot.to_matrix(rep, a)[..., None, :, :]  # [..., 1, 3, 3]
+    dR = central_fd(lambda x: rot.to_matrix(rep, x), a, eps=h, batch_dims=a.ndim - 1).movedim(-1, -3)  # [..., n, 3, 3]
+    M = dR @ R.transpose(-1, -2) if frame == "space" else R.transpose(-1, -2) @ dR
+    return vee(M).transpose(-1, -2)  # [..., 3, n]
 
 
 def rel_err(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -188,15 +184,12 @@ def test_left_right_jacobians_vs_finite_differences_of_exp(angle, gen):
     h = 1e-6
     R = rot.axis_angle_to_matrix(r)
     Jl, Jr = rot.so3_left_jacobian(r), rot.so3_right_jacobian(r)
-    fl, fr = [], []
-    for i in range(3):
-        e = torch.zeros_like(r)
-        e[:, i] = h
-        dR = (rot.axis_angle_to_matrix(r + e) - rot.axis_angle_to_matrix(r - e)) / (2 * h)
-        fl.append(vee(dR @ R.transpose(-1, -2)))  # Exp(r + d) = Exp(J_l d) Exp(r)
-        fr.append(vee(R.transpose(-1, -2) @ dR))  # Exp(r + d) = Exp(r) Exp(J_r d)
-    assert rel_err(Jl, torch.stack(fl, -1)) < 1e-6
-    assert rel_err(Jr, torch.stack(fr, -1)) < 1e-6
+    dR = central_fd(rot.axis_angle_to_matrix, r, eps=h, batch_dims=1).movedim(-1, 1)  # [8, 3 (i), 3, 3]
+    R = R[:, None]
+    fl = vee(dR @ R.transpose(-1, -2)).transpose(-1, -2)  # Exp(r + d) = Exp(J_l d) Exp(r)
+    fr = vee(R.transpose(-1, -2) @ dR).transpose(-1, -2)  # Exp(r + d) = Exp(r) Exp(J_r d)
+    assert rel_err(Jl, fl) < 1e-6
+    assert rel_err(Jr, fr) < 1e-6
     assert torch.allclose(Jr, Jl.transpose(-1, -2), atol=1e-15)
     assert torch.allclose((Jl @ r[..., None])[..., 0], r, atol=1e-14)  # J_l(r) r = r
 

@@ -11,6 +11,8 @@ import torch
 import nudge
 from nudge.ik import solve_ik
 
+from tests.conftest import central_fd
+
 _c, _s = np.cos(-np.pi / 2), np.sin(-np.pi / 2)
 T_TOOL = np.array([[_c, -_s, 0, 0.01], [_s, _c, 0, -0.02], [0, 0, 1, 0.0965], [0, 0, 0, 1]])
 
@@ -39,16 +41,12 @@ def test_tool_jacobian_matches_finite_differences(robots):
     _, tool = robots
     q = _inside(tool, 4, seed=1)
     J = tool.ee_jacobian(q)
-    eps = 1e-6
-    for k in range(tool.n_q):
-        dq = torch.zeros(tool.n_q, dtype=torch.float64)
-        dq[k] = eps
-        Tp, Tm = tool.ee_pose(q + dq), tool.ee_pose(q - dq)
-        v = (Tp[..., :3, 3] - Tm[..., :3, 3]) / (2 * eps)
-        dR = (Tp[..., :3, :3] - Tm[..., :3, :3]) / (2 * eps) @ tool.ee_pose(q)[..., :3, :3].transpose(-1, -2)
-        w = torch.stack([dR[..., 2, 1], dR[..., 0, 2], dR[..., 1, 0]], -1)
-        torch.testing.assert_close(J[..., :3, k], v, rtol=0, atol=1e-8)
-        torch.testing.assert_close(J[..., 3:, k], w, rtol=0, atol=1e-8)
+    v = central_fd(lambda x: tool.ee_pose(x)[..., :3, 3], q, batch_dims=1)  # [4, 3, n_q]
+    dR = central_fd(lambda x: tool.ee_pose(x)[..., :3, :3], q, batch_dims=1)  # [4, 3, 3, n_q]
+    W = torch.einsum("bijk,blj->bilk", dR, tool.ee_pose(q)[..., :3, :3])  # dR/dq_k R^T
+    w = torch.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], dim=1)
+    torch.testing.assert_close(J[..., :3, :], v, rtol=0, atol=1e-8)
+    torch.testing.assert_close(J[..., 3:, :], w, rtol=0, atol=1e-8)
 
 
 def test_ik_and_decoders_act_on_the_tool(robots):
