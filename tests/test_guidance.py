@@ -10,9 +10,8 @@ import torch
 import nudge
 from nudge.decoders import JointDelta, Normalizer
 from nudge.world import Box, Union
-from tests.conftest import cuda
+from tests.conftest import READY, cuda, seeded
 
-READY = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78]
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +21,7 @@ def setup():
     cost = nudge.CollisionCost(robot, world, d_safe=0.03)
     stats = {"min": [-0.05] * 7 + [0.0], "max": [0.05] * 7 + [1.0]}
     dec = JointDelta(robot, action_dim=8, normalizer=Normalizer.from_stats(stats, "min_max"))
-    g = torch.Generator().manual_seed(0)
+    g = seeded(0)
     A = 0.5 * torch.randn(4, 16, 8, generator=g, dtype=torch.float64)
     q_t = torch.tensor(READY, dtype=torch.float64).expand(4, 7) + 0.2 * torch.randn(4, 7, generator=g,
                                                                                        dtype=torch.float64)
@@ -135,8 +134,8 @@ def test_off_schedule_steps_do_not_read_the_chunk(setup):
         guide(bad, q_t, 2, 10)  # on the schedule the chunk is checked before any guidance
 
 
-@pytest.mark.parametrize("step", [None, nudge.GaussNewtonStep(gain=2.0, trust_region=0.5, iters=2)],
-                         ids=["paper", "gauss-newton"])
+@pytest.mark.parametrize("step", [None, pytest.param(nudge.GaussNewtonStep(gain=2.0, trust_region=0.5, iters=2),
+                                                     marks=pytest.mark.slow)], ids=["paper", "gauss-newton"])
 def test_a_fresh_guide_compiles_first_under_inference_mode(step):
     # Nothing evaluated eagerly before compiling: every constant cache must already exist.
     robot = nudge.load_robot("panda")
@@ -144,7 +143,7 @@ def test_a_fresh_guide_compiles_first_under_inference_mode(step):
     guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), JointDelta(robot, action_scale=0.05), w=1.0,
                         step_rule=step)
     step = torch.compile(lambda a, q: guide(a, q, 1, 10)[0], dynamic=False)
-    g = torch.Generator().manual_seed(1)
+    g = seeded(1)
     A = torch.randn(2, 16, 7, generator=g)
     q_t = torch.tensor(READY).expand(2, 7).contiguous()
     with torch.inference_mode():

@@ -14,13 +14,8 @@ import nudge
 from nudge.decoders import EEFDelta, EEFPose, JointDelta, JointPose, Normalizer
 from nudge.ik import IKConfig, solve_ik
 from nudge.world import Box, Union
+from tests.conftest import READY
 
-Q_READY = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.78]
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return nudge.load_robot("panda")
 
 
 def _far_chunk(d: int, far: float, axis: int = 0) -> torch.Tensor:
@@ -33,14 +28,14 @@ def _far_chunk(d: int, far: float, axis: int = 0) -> torch.Tensor:
 @pytest.mark.parametrize("far", [1e20, 1e30, -3e38])
 @pytest.mark.parametrize("cls, kw", [(EEFPose, {}), (EEFDelta, {}), (EEFDelta, {"frame": "ee"})],
                          ids=["pose", "delta-base", "delta-ee"])
-def test_far_eef_targets_give_a_finite_guided_chunk_in_float32(robot, cls, kw, far):
-    dec = cls(robot, **kw)
+def test_far_eef_targets_give_a_finite_guided_chunk_in_float32(panda, cls, kw, far):
+    dec = cls(panda, **kw)
     world = Union([Box(center=(0.45, 0.0, 0.45), half_extents=(0.06, 0.08, 0.06))])
-    guide = nudge.Guide(nudge.CollisionCost(robot, world, d_safe=0.03), dec, w=1.0)
-    q_t = torch.tensor(Q_READY).expand(2, 7)
+    guide = nudge.Guide(nudge.CollisionCost(panda, world, d_safe=0.03), dec, w=1.0)
+    q_t = torch.tensor(READY).expand(2, 7)
     A = _far_chunk(dec.action_dim, far)
     if cls is EEFPose:
-        A[..., :3] += robot.ee_pose(q_t)[:, None, :3, 3]  # absolute targets near the hand
+        A[..., :3] += panda.ee_pose(q_t)[:, None, :3, 3]  # absolute targets near the hand
     q, ctx = dec(A, q_t)
     assert bool(torch.isfinite(q).all())
     assert not bool(ctx.ik.converged[1, 3])  # unreachable, reported as such
@@ -49,17 +44,17 @@ def test_far_eef_targets_give_a_finite_guided_chunk_in_float32(robot, cls, kw, f
 
 
 @pytest.mark.parametrize("dtype, far", [(torch.float32, 1e20), (torch.float64, 1e200)])
-def test_solve_ik_of_a_far_target_is_finite_and_unconverged(robot, dtype, far):
-    q_t = torch.tensor(Q_READY, dtype=dtype)
-    T = robot.ee_pose(q_t).clone()
+def test_solve_ik_of_a_far_target_is_finite_and_unconverged(panda, dtype, far):
+    q_t = torch.tensor(READY, dtype=dtype)
+    T = panda.ee_pose(q_t).clone()
     T[0, 3] = far
-    res = solve_ik(robot, T, q_t, IKConfig(max_iters=5))
+    res = solve_ik(panda, T, q_t, IKConfig(max_iters=5))
     assert bool(torch.isfinite(res.q).all()) and bool(torch.isfinite(res.pos_err).all())
     assert not bool(res.converged)
     # a reachable target is untouched by the clamp: same answer as before
-    T2 = robot.ee_pose(q_t).clone()
+    T2 = panda.ee_pose(q_t).clone()
     T2[0, 3] += 0.01
-    assert bool(solve_ik(robot, T2, q_t).converged)
+    assert bool(solve_ik(panda, T2, q_t).converged)
 
 
 @pytest.mark.parametrize("make, name", [
@@ -73,13 +68,13 @@ def test_solve_ik_of_a_far_target_is_finite_and_unconverged(robot, dtype, far):
                                                                                  "max": [1e20] * 6})),
      "alpha"),
 ], ids=["scale", "scale-one-dim", "minmax-1e39", "mean-1e39", "product"])
-def test_decoder_constants_beyond_float32_raise_naming_the_constant(robot, make, name):
+def test_decoder_constants_beyond_float32_raise_naming_the_constant(panda, make, name):
     with pytest.raises(ValueError, match=name + ".*not representable in float32"):
-        make(robot)
+        make(panda)
 
 
-def test_constants_within_float32_still_decode(robot):
-    dec = JointDelta(robot, action_scale=1e-3,
+def test_constants_within_float32_still_decode(panda):
+    dec = JointDelta(panda, action_scale=1e-3,
                      normalizer=Normalizer.from_stats({"min": [-3e30] * 7, "max": [3e30] * 7}))
-    q, _ = dec(torch.full((1, 4, 7), 1e-30), torch.tensor(Q_READY)[None])
+    q, _ = dec(torch.full((1, 4, 7), 1e-30), torch.tensor(READY)[None])
     assert bool(torch.isfinite(q).all())
