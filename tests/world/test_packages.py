@@ -21,7 +21,7 @@ def test_importing_nudge_world_imports_neither_the_service_nor_zmq():
 
 def test_each_package_exports_its_own_kind_of_thing():
     sdf_side = {"SDF", "EmptyWorld", "Primitive", "ParamCache", "RigidPose", "Patch", "Sphere", "Box", "Capsule",
-                "Cylinder", "HalfSpace", "Union", "Transform", "VoxelESDF", "IncrementalESDF"}
+                "Cylinder", "HalfSpace", "Union", "Transform", "VoxelESDF", "IncrementalESDF", "load_world", "PRIMITIVE_TYPES"}
     assert set(nudge.world.__all__) == sdf_side
     assert {"DepthFrame", "DepthFilter", "PinholeIntrinsics", "depth_to_points", "self_filter", "render_depth",
             "look_at"} <= set(nudge.perception.__all__)

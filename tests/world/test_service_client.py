@@ -285,6 +285,7 @@ def _publish_big_maps(addr: str, n: int, hz: float, seconds: float) -> None:  # 
         time.sleep(1.0 / hz)
 
 
+@pytest.mark.slow
 def test_snapshot_stays_within_its_timeout_while_large_maps_arrive():
     addr = f"tcp://127.0.0.1:{free_port()}"
     proc = multiprocessing.get_context("spawn").Process(target=_publish_big_maps, args=(addr, 200, 10.0, 15.0),

@@ -55,9 +55,10 @@ def parse_flag(flag: str, text: str, low: int | None = None, high: int | None = 
         out = parse_ints(text)
     except ValueError as exc:
         raise ValueError(f"{flag} {str(text)!r}: {exc}") from None
-    bad = [v for v in out if (low is not None and v < low) or (high is not None and v > high)]
-    if bad:
-        raise ValueError(f"{flag} {str(text)!r}: {bad[0]} is not one of {what}{span}")
+    below = [v for v in out if low is not None and v < low]
+    above = [v for v in out if high is not None and v > high]
+    if below or above:  # the value furthest out: the one typed, for a range like 0-60
+        raise ValueError(f"{flag} {str(text)!r}: {min(below) if below else max(above)} is not one of {what}{span}")
     if not out:
         raise ValueError(f"{flag} {str(text)!r}: give at least one of {what}{span}")
     return out

@@ -51,22 +51,24 @@ def body_pos(model, data, name: str) -> np.ndarray:
     return data.xpos[body_id(model, name)].copy()
 
 
+def _pose(xmat: np.ndarray, xpos: np.ndarray) -> np.ndarray:
+    """``[4, 4]`` from MuJoCo's row-major ``xmat [9]`` and ``xpos [3]``."""
+    T = np.eye(4)
+    T[:3, :3] = xmat.reshape(3, 3)
+    T[:3, 3] = xpos
+    return T
+
+
 def body_pose(model, data, name: str) -> np.ndarray:
     """``[4, 4]`` world pose of body ``name`` (from ``xpos`` / ``xmat``)."""
     b = body_id(model, name)
-    T = np.eye(4)
-    T[:3, :3] = data.xmat[b].reshape(3, 3)
-    T[:3, 3] = data.xpos[b]
-    return T
+    return _pose(data.xmat[b], data.xpos[b])
 
 
 def site_pose(model, data, name: str) -> np.ndarray:
     """``[4, 4]`` world pose of site ``name``."""
     s = site_id(model, name)
-    T = np.eye(4)
-    T[:3, :3] = data.site_xmat[s].reshape(3, 3)
-    T[:3, 3] = data.site_xpos[s]
-    return T
+    return _pose(data.site_xmat[s], data.site_xpos[s])
 
 
 def collides(model, g: int) -> bool:
