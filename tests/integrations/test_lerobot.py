@@ -25,7 +25,9 @@ from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig  # noqa: E402
 from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy  # noqa: E402
 
-from tests.conftest import READY  # noqa: E402
+# The Panda's ready pose from its robot.yml (not tests.conftest: LeRobot's environments carry a
+# site-packages package named `tests`, draccus', that shadows this folder).
+READY = tuple(nudge.load_robot("panda").pose("ready").tolist())
 STATS = {
     "observation.state": {"min": torch.tensor(READY) - 1.0, "max": torch.tensor(READY) + 1.0},
     "action": {"min": torch.tensor(READY) - 0.5, "max": torch.tensor(READY) + 0.5},

@@ -35,7 +35,9 @@ ENV_DIR = Path(__file__).resolve().parent / "lerobot_env"
 sys.path.insert(0, str(ENV_DIR))
 import gym_nudge_panda  # noqa: E402
 
-from tests.conftest import READY  # noqa: E402
+# The Panda's ready pose from its robot.yml (not tests.conftest: LeRobot's environments carry a
+# site-packages package named `tests`, draccus', that shadows this folder).
+READY = tuple(nudge.load_robot("panda").pose("ready").tolist())
 STATS = {
     "observation.state": {"min": torch.tensor(READY) - 1.0, "max": torch.tensor(READY) + 1.0},
     "action": {"min": torch.tensor(READY) - 0.5, "max": torch.tensor(READY) + 0.5},
