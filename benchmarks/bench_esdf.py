@@ -31,6 +31,7 @@ Run (one CPU thread, as SPEC section 8 states)::
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import math
 import os
@@ -342,9 +343,12 @@ def incremental_row(name: str, origin, extent, repeats: int, depth_filter: Depth
     check(1)
     state = [1]
 
-    def step():  # every call: the sphere moves 3 cm (there and back)
+    stamp = [1.0]
+
+    def step():  # every call: the sphere moves 3 cm (there and back), in a newer frame
         state[0] ^= 1
-        inc.update(frames[state[0]])
+        stamp[0] += 1.0
+        inc.update(dataclasses.replace(frames[state[0]], stamp=stamp[0]))
 
     t_inc = time_call(step, repeats, warmup=2)
     check(state[0])
