@@ -36,9 +36,9 @@ _EXPORTS = {
     "NudgeVerifier": "nudge.verifier",
     "SafetyFilter": "nudge.safety",
     "Verdict": "nudge.safety",
-    "KappaCalibration": "nudge.guidance",
-    "calibrate_kappa": "nudge.guidance",
-    "gradient_norms": "nudge.guidance",
+    "KappaCalibration": "nudge.calibration",
+    "calibrate_kappa": "nudge.calibration",
+    "gradient_norms": "nudge.calibration",
     "rho_to_w": "nudge.guidance",
     "w_to_rho": "nudge.guidance",
     "load_robot": "nudge.robot.model",
@@ -56,8 +56,8 @@ if TYPE_CHECKING:  # what static tools see; at run time __getattr__ imports on f
     from nudge import decoders, ik, perception, rotations, safety, samplers, world
     from nudge.cost import CollisionCost, CostDiagnostics
     from nudge.gauss_newton import GaussNewtonStep
-    from nudge.guidance import (Guide, GuideInfo, KappaCalibration, calibrate_kappa, gradient_norms, rho_to_w,
-                                 w_to_rho)
+    from nudge.calibration import KappaCalibration, calibrate_kappa, gradient_norms
+    from nudge.guidance import Guide, GuideInfo, rho_to_w, w_to_rho
     from nudge.robot.model import Robot, builtin_robots, load_robot
     from nudge.robot.spheres import CollisionSphere, Payload
     from nudge.safety import SafetyFilter, Verdict
