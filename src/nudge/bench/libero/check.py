@@ -143,6 +143,9 @@ def sphere_check(task, inits=range(3), seed: int = 0, band: float = 0.10) -> dic
 
 
 def figures(task, out_dir: str, init: int = 0, seed: int = 0) -> list[str]:
+    """The pictures of the conditions (``libero_one_obstacle.png``, ``libero_three_obstacles.png``)
+    and the denoising figure (``libero_denoising.png``, :func:`.figures.denoising_figure`) of
+    init state ``init`` into ``out_dir``; returns their paths."""
     import os
 
     import matplotlib
@@ -188,6 +191,12 @@ def figures(task, out_dir: str, init: int = 0, seed: int = 0) -> list[str]:
         plt.close(fig)
         paths.append(p)
     cam.close()
+    from .demo import DEMO_KAPPA
+    from .figures import denoising_figure
+    from .policy import load_pretrained
+
+    paths.append(str(denoising_figure(task, load_pretrained(), DEMO_KAPPA, os.path.join(out_dir, "libero_denoising.png"),
+                                      init=init, seed=seed)))
     return paths
 
 

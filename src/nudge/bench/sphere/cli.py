@@ -49,6 +49,9 @@ class Bench:
                        help="8 test and 8 calibration episodes, no rho sweep: a smoke test of the pipeline (CI), "
                             "not a result")
         p.add_argument("--no-figures", action="store_true", help="write the table and JSON only")
+        p.add_argument("--redraw-figures", action="store_true",
+                       help="redraw the figures from <out>/sphere.json without rerunning the benchmark (the methods "
+                            "roll out again; contact is re-checked, against the record, on the drawn episodes only)")
         p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
         p.add_argument("--robot", default="panda", help=_ROBOT_HELP)
 
@@ -62,6 +65,12 @@ class Bench:
         if args.quick and (args.episodes != 200 or args.calibration != 200):
             raise ValueError("--quick runs 8 test and 8 calibration episodes; give either --quick or "
                              "--episodes/--calibration")
+        if args.redraw_figures and (args.quick or args.no_figures):
+            raise ValueError("--redraw-figures redraws the figures of the run in --out; it takes neither --quick "
+                             "nor --no-figures")
+        if args.redraw_figures and not (args.out / "sphere.json").is_file():
+            raise ValueError(f"--redraw-figures needs {args.out / 'sphere.json'} (a finished run); "
+                             f"run `nudge bench sphere --out {args.out}` first")
         check_writable("--out", args.out)
 
     @staticmethod

@@ -89,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
         from .figures import denoising_figure, paths_figure
 
         args.out.mkdir(parents=True, exist_ok=True)
-        paths_figure(record, tcp, contact, episodes, task, args.out / "demo_paths.png", k=3)
+        paths_figure(record, tcp, contact, episodes, task, args.out / "demo_paths.png", k=3, q=qs,
+                     robot=robot.with_spheres("arm_hand"), checker=checker)
         denoising_figure(policy, episodes, record, args.out / "demo_denoising.png", rho=args.rho, q_vanilla=qs["Vanilla"])
         print(f"wrote {args.out / 'demo_paths.png'} and {args.out / 'demo_denoising.png'}", file=sys.stderr)
     print(f"done in {time.perf_counter() - t0:.1f} s (episodes, table and figures, after loading)", file=sys.stderr)

@@ -42,7 +42,7 @@ from nudge.safety import execute_deltas
 from ..kit.planner import Planner
 from .task import Episodes, SphereTask
 
-__all__ = ["Observation", "Rollout", "rollout", "replan_noise", "evaluate", "METRICS"]
+__all__ = ["Observation", "Rollout", "rollout", "replan_noise", "evaluate", "motion_substeps", "METRICS", "SUBSTEPS"]
 
 METRICS = ("success", "reach", "coll_ep", "coll_rate", "on_sphere", "sphere_err_cm")
 
@@ -112,6 +112,17 @@ def rollout(planner: Planner, episodes: Episodes, task: SphereTask, robot, seed:
     return Rollout(torch.stack(qs, dim=1), torch.stack(chunks), torch.stack(limited, dim=1), planner.stats())
 
 
+SUBSTEPS = 3  # configurations checked for contact per control step: two on the way and the step itself
+
+
+def motion_substeps(q_all: torch.Tensor) -> torch.Tensor:
+    """``q_all [..., T + 1, n_q]`` (row 0 the start) -> ``[..., T, 3, n_q]``: the motion into
+    each step, the two configurations at 1/3 and 2/3 of the way and the step itself (the
+    configurations :func:`evaluate` checks for contact)."""
+    s = torch.tensor([1 / 3, 2 / 3, 1.0], dtype=q_all.dtype)
+    return q_all[..., :-1, None, :] + s[:, None] * (q_all[..., 1:, :] - q_all[..., :-1, :])[..., None, :]
+
+
 def evaluate(result: Rollout, episodes: Episodes, task: SphereTask, robot, checker) -> dict:
     """Per-episode records and the summary metrics of SPEC section 7.
 
@@ -121,11 +132,9 @@ def evaluate(result: Rollout, episodes: Episodes, task: SphereTask, robot, check
     q_all = result.q.double()
     q = q_all[:, 1:]                                                       # steps 1..T
     E, T = q.shape[:2]
-    # the motion into each step: two interpolated configurations and the step itself
-    s = torch.tensor([1 / 3, 2 / 3, 1.0], dtype=torch.float64)
-    q_sub = (q_all[:, :-1, None] + s[:, None] * (q_all[:, 1:] - q_all[:, :-1])[:, :, None]).reshape(E, 3 * T, -1)
+    q_sub = motion_substeps(q_all).reshape(E, SUBSTEPS * T, -1)
     sub = checker.in_contact(q_sub, episodes.box_center, episodes.box_half)  # [E, 3T]
-    contact = sub.view(E, T, 3).any(-1)                                    # [E, T]
+    contact = sub.view(E, T, SUBSTEPS).any(-1)                                    # [E, T]
     p = robot.ee_pose(q)[..., :3, 3]
     err = task.sphere_error(p)                                             # [E, T] metres
     final_dist = (result.q[:, -1].double() - episodes.q_goal).norm(dim=-1)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from dataclasses import asdict
@@ -44,10 +45,10 @@ from .box_per_row import BoxPerRow
 from .contact import BoxContactChecker
 from .methods import Nudge, NudgeVerified, OmniGuideStyle, PostProjected, RailStyle, Vanilla
 from .policy import SpherePolicy, load_pretrained
-from .rollout import METRICS, rollout, evaluate
+from .rollout import METRICS, Rollout, rollout, evaluate
 from .task import Episodes, make_episodes
 
-__all__ = ["PAPER", "calibrate", "run_benchmark", "run"]
+__all__ = ["PAPER", "calibrate", "redraw_figures", "run_benchmark", "run", "table_methods", "write_figures"]
 
 # The paper's Table "Sphere-manifold results" (SPEC section 7).
 PAPER = {
@@ -132,6 +133,18 @@ def methods(policy: SpherePolicy, kappa: float, rhos=(0.01, 0.04, 0.07), d_safe:
         [Nudge(policy, rho, kappa, d_safe=d_safe) for rho in rhos]
 
 
+def table_methods(policy: SpherePolicy, kappa: float, chosen: float, gn: nudge.GaussNewtonStep,
+                  rhos=(0.01, 0.04, 0.07), d_safe: float = 0.02) -> list:
+    """The table's rows in order: :func:`methods`, NUDGE at the ``chosen`` rho, the Gauss-Newton
+    step ``gn`` (rho :data:`GN_RHO` its cap) and that step with the verifier."""
+    ms = methods(policy, kappa, rhos, d_safe)
+    ms.append(Nudge(policy, chosen, kappa, d_safe=d_safe))
+    ms[-1].name = f"NUDGE rho={chosen:g} (chosen on calibration)"
+    ms.append(Nudge(policy, GN_RHO, kappa, d_safe=d_safe, step_rule=gn))
+    ms.append(NudgeVerified(policy, GN_RHO, kappa, d_safe=d_safe, step_rule=gn))
+    return ms
+
+
 SWEEP = (0.005, 0.01, 0.02, 0.04, 0.07, 0.1, 0.15, 0.2, 0.3, 0.5)
 GN_SWEEP = (0.01, 0.04, 0.1, 0.2, 0.5)  # the Gauss-Newton step (with and without the verifier) over its cap rho
 
@@ -159,12 +172,7 @@ def run_benchmark(policy: SpherePolicy, n_episodes: int = 200, n_calib: int = 20
               "velocity_limit": {"control_period_s": task.control_period,
                                  "max_joint_step_rad": [round(v, 4) for v in task.max_joint_step(robot).tolist()]}}
     record["_tcp"], record["_contact"], record["_q"] = {}, {}, {}
-    ms = methods(policy, cal.kappa, rhos, d_safe)
-    ms.append(Nudge(policy, chosen, cal.kappa, d_safe=d_safe))
-    ms[-1].name = f"NUDGE rho={chosen:g} (chosen on calibration)"
-    ms.append(Nudge(policy, GN_RHO, cal.kappa, d_safe=d_safe, step_rule=gn))
-    ms.append(NudgeVerified(policy, GN_RHO, cal.kappa, d_safe=d_safe, step_rule=gn))
-    for m in ms:
+    for m in table_methods(policy, cal.kappa, chosen, gn, rhos, d_safe):
         t0 = time.perf_counter()
         res = rollout(m, episodes, task, robot, seed=noise_seed, progress=progress)
         ev = evaluate(res, episodes, task, robot, checker)
@@ -230,15 +238,70 @@ def write(record: dict, out: Path, command: str, policy: SpherePolicy, figures: 
           + "\n")
     (out / "sphere.md").write_text(md)
     if figures:
-        from .figures import denoising_figure, metrics_figure, paths_figure, sweep_figure
-
-        paths_figure(record, tcp, contact, episodes, policy.task, out / "sphere_paths.png")
-        metrics_figure(record, PAPER, out / "sphere_metrics.png")
-        if record["sweep"]:
-            sweep_figure(record, out / "sphere_rho_sweep.png")
-        denoising_figure(policy, episodes, record, out / "sphere_denoising.png", rho=record["rho_selection"]["chosen"],
-                         q_vanilla=qs["Vanilla"])
+        write_figures(record, tcp, contact, qs, episodes, policy, out, BoxContactChecker())
     print(f"wrote {out}/sphere.json, sphere.md and figures", file=sys.stderr)
+
+
+def write_figures(record: dict, tcp: dict, contact: dict, qs: dict, episodes: Episodes, policy: SpherePolicy,
+                  out: Path, checker) -> None:
+    """The four figures into ``out`` from the record and, per method, the TCP paths ``[E, T, 3]``,
+    the contact ``[E, T]`` and the joints ``[E, T + 1, 7]`` (rows the figures do not draw may be zeros)."""
+    from .figures import denoising_figure, metrics_figure, paths_figure, sweep_figure
+
+    paths_figure(record, tcp, contact, episodes, policy.task, out / "sphere_paths.png", q=qs,
+                 robot=policy.robot.with_spheres("arm_hand"), checker=checker)
+    metrics_figure(record, PAPER, out / "sphere_metrics.png")
+    if record["sweep"]:
+        sweep_figure(record, out / "sphere_rho_sweep.png")
+    denoising_figure(policy, episodes, record, out / "sphere_denoising.png", rho=record["rho_selection"]["chosen"],
+                     q_vanilla=qs["Vanilla"])
+
+
+def redraw_figures(out: Path, policy: SpherePolicy, progress: bool = True) -> list[int]:
+    """The figures of a finished run, from ``<out>/sphere.json``, without rerunning the benchmark.
+
+    Rolls every table method out again on the record's test episodes (its seeds, kappa, chosen
+    rho and Gauss-Newton step; the rollouts are deterministic on a CPU), checks contact only on
+    the episodes :func:`~.figures.paths_figure` draws, and raises ``ValueError`` naming the
+    method and episodes if a re-evaluated episode differs from the record (every per-episode
+    field: counts, contact steps and touching links exactly; the distances, from float32
+    rollouts, to 1e-4 relative or absolute). Returns the episodes
+    re-evaluated. (``nudge bench sphere --redraw-figures --out DIR``.)
+    """
+    from .figures import _pick
+
+    record = json.loads((out / "sphere.json").read_text())
+    task, robot = policy.task, policy.robot
+    checker = BoxContactChecker()
+    seeds, n = record["seeds"], record["n_episodes"]
+    episodes = make_episodes(robot, task, n, seeds["episodes"], checker=checker)
+    gn = record["gauss_newton_selection"]["chosen"]
+    step = nudge.GaussNewtonStep(gain=gn["gain"], iters=gn["iters"])
+    ms = table_methods(policy, record["kappa"], record["rho_selection"]["chosen"], step, d_safe=record["d_safe"])
+    if [m.name for m in ms] != list(record["methods"]):
+        raise ValueError(f"{out / 'sphere.json'} has the methods {list(record['methods'])}, this code builds "
+                         f"{[m.name for m in ms]}: rerun `nudge bench sphere --out {out}`")
+    drawn = _pick(record, 3)
+    sub = Episodes(*(t[drawn] for t in (episodes.q_start, episodes.q_goal, episodes.p_goal, episodes.box_center,
+                                        episodes.box_half)), episodes.seed)
+    tcp, contact, qs = {}, {}, {}
+    for m in ms:
+        res = rollout(m, episodes, task, robot, seed=seeds["noise"], progress=False)
+        ev = evaluate(Rollout(res.q[drawn], res.chunks[:, drawn]), sub, task, robot, checker)
+        for key, got in ev["per_episode"].items():
+            want = [record["methods"][m.name]["per_episode"][key][e] for e in drawn]
+            same = [math.isclose(g, w, rel_tol=1e-4, abs_tol=1e-4) if isinstance(g, float) else g == w
+                    for g, w in zip(got, want)]
+            if not all(same):
+                raise ValueError(f"{m.name}: episodes {drawn} re-evaluate to {key} = {got}, the record has {want}")
+        T = res.q.shape[1] - 1
+        tcp[m.name] = torch.zeros(n, T, 3, dtype=ev["tcp"].dtype)
+        contact[m.name] = torch.zeros(n, T, dtype=torch.bool)
+        tcp[m.name][drawn], contact[m.name][drawn], qs[m.name] = ev["tcp"], ev["contact"], res.q
+        if progress:
+            print(f"  {m.name}: episodes {drawn} as recorded", file=sys.stderr)
+    write_figures(record, tcp, contact, qs, episodes, policy, out, checker)
+    return drawn
 
 
 QUICK_NOTE = ("quick mode: 8 episodes, a smoke test of the pipeline, not a result "
@@ -264,6 +327,10 @@ def run(args: argparse.Namespace) -> int:
     """``nudge bench sphere`` with arguments checked by :meth:`.cli.Bench.check_arguments`."""
     torch.set_num_threads(args.threads)
     policy = SpherePolicy.load(args.policy) if args.policy else load_pretrained()
+    if args.redraw_figures:
+        redraw_figures(args.out, policy)
+        print(f"redrew the figures in {args.out} from {args.out / 'sphere.json'}", file=sys.stderr)
+        return 0
     n, nc = (8, 8) if args.quick else (args.episodes, args.calibration)
     if args.quick:
         print(QUICK_NOTE, file=sys.stderr)
