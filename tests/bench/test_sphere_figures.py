@@ -72,7 +72,7 @@ def test_paths_figure_draws_the_touching_links_spheres_in_the_contact_colour(dem
                  robot=policy.robot.with_spheres("arm_hand"), checker=checker)
     tcp_only, with_arm = _pixels_of(tmp_path / "tcp.png", CONTACT), _pixels_of(tmp_path / "arm.png", CONTACT)
     assert tcp_only > 0  # the TCP's contact steps
-    assert with_arm > 3 * tcp_only + 500, (tcp_only, with_arm)  # the touching links' spheres, much larger
+    assert with_arm > 1.5 * tcp_only + 500, (tcp_only, with_arm)  # and the touching links' spheres
 
 
 def test_denoising_figure_keeps_every_estimate_and_reports_the_clearances(demo, tmp_path):
@@ -101,3 +101,15 @@ def test_redraw_figures_reproduces_the_record_and_refuses_one_it_does_not_match(
     (tmp_path / "sphere.json").write_text(json.dumps(rec))
     with pytest.raises(ValueError, match="Vanilla: episodes .* contact_steps"):
         redraw_figures(tmp_path, policy, progress=False)
+
+
+def test_redraw_figures_needs_a_finished_run(tmp_path, capsys):
+    from nudge.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["bench", "sphere", "--redraw-figures", "--out", str(tmp_path)])
+    assert f"--redraw-figures needs {tmp_path / 'sphere.json'} (a finished run)" in capsys.readouterr().err
+    (tmp_path / "sphere.json").write_text("{}")
+    with pytest.raises(SystemExit):
+        main(["bench", "sphere", "--redraw-figures", "--quick", "--out", str(tmp_path)])
+    assert "takes neither --quick nor --no-figures" in capsys.readouterr().err

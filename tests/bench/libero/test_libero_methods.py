@@ -198,3 +198,22 @@ def test_episode_video_frames_and_gif(task, policy, tmp_path):
     path = write_gif(v, tmp_path / "ep.gif")
     with Image.open(path) as im:
         assert im.size == (96, 96) and im.n_frames == len(v.frames)
+
+
+def test_denoising_figure_over_the_voxel_map(task, policy, tmp_path):
+    """The LIBERO denoising figure on a short episode: every estimate's path, the clearances on
+    the map and on the true obstacle, the map's voxels drawn in grey."""
+    from PIL import Image
+
+    from nudge.bench.libero.figures import _surface_voxels, closest_replan, denoising_figure
+
+    d = closest_replan(task, policy, 0.005, init=0, max_steps=10)
+    assert d["replan"] in (0, 1) and d["guided"]["paths"].shape == (10, 10, 3)
+    for run in ("guided", "unguided"):
+        assert len(d[run]["esdf"]) == len(d[run]["truth"]) == 11 and d[run]["final"].shape == (10, 3)
+    (c, r), = d["obstacles"]
+    vox = _surface_voxels(d["esdf_world"], c - r - 0.05, c + r + 0.05)
+    assert len(vox) > 10 and np.linalg.norm(vox - c, axis=1).min() < r  # the map holds the obstacle
+    png = denoising_figure(task, policy, 0.005, tmp_path / "d.png", init=0, max_steps=10)
+    img = np.asarray(Image.open(png).convert("RGB")).astype(int)
+    assert (np.abs(img - [0x1f, 0x77, 0xb4]).max(-1) < 30).sum() > 50  # the guided chunk and its clearance curve
