@@ -190,13 +190,14 @@ def figures(task, out_dir: str, init: int = 0, seed: int = 0) -> list[str]:
         fig.savefig(p)
         plt.close(fig)
         paths.append(p)
-    cam.close()
     from .demo import DEMO_KAPPA
     from .figures import denoising_figure
     from .policy import load_pretrained
 
+    # before the 256 px camera closes: closing its GL context first breaks the task's own renderer
     paths.append(str(denoising_figure(task, load_pretrained(), DEMO_KAPPA, os.path.join(out_dir, "libero_denoising.png"),
                                       init=init, seed=seed)))
+    cam.close()
     return paths
 
 

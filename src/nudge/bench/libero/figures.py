@@ -42,18 +42,21 @@ def closest_replan(task, policy, kappa: float, init: int = 0, condition: str = "
     """Run the unguided episode; return the denoising data of the replan whose unguided chunk
     comes closest to the obstacles (module doc).
 
-    Returns ``{"replan", "q_t" [7], "unguided", "guided"}`` (each a dict: ``paths``
-    ``[K, H, 3]`` the estimates' grip-site paths, world frame; ``final`` ``[H, 3]``;
-    ``esdf``, ``truth``: ``[K + 1]`` smallest sphere clearance of each estimate and of the
-    final chunk, on the replan's map and on the true obstacles), ``"esdf_world"`` (the map,
-    world frame) and ``"obstacles"`` (the simulator's spheres).
+    Returns ``{"replan", "closest", "q_t" [7], "unguided", "guided", "esdf_world", "obstacles"}``:
+    the replan's index, the unguided chunk's smallest sphere clearance to the true obstacles
+    there (m), the joints; per sampler a dict (``paths [K, H, 3]`` the estimates' grip-site
+    paths, world frame; ``final [H, 3]``; ``esdf``, ``truth``: ``[K + 1]`` the smallest sphere
+    clearance of each estimate and of the final chunk, on the replan's map and on the true
+    obstacles); the map (world frame) and the simulator's spheres ``[(centre [3], radius)]``.
+    Raises ``RuntimeError`` if the chunk resampled at a replan is not the one the episode
+    executes (the figure would show another chunk than the run's).
     """
     import nudge
 
     from .config import RunConfig
     from .methods import make_planner
-    from .planners import D_SAFE, obstacle_world
-    from .policy import FITTED_SCALE
+    from .planners import D_SAFE, finish_chunk, obstacle_world
+    from .policy import FITTED_SCALE, HORIZON
     from .rollout import noise_seed as episode_noise_seed
     from .rollout import run_episode
 
@@ -61,7 +64,7 @@ def closest_replan(task, policy, kappa: float, init: int = 0, condition: str = "
                     verifier_margin=0.02, exec_steps=5)
     unguided = make_planner("unguided", cfg, policy, task.robot)
     guided = make_planner("nudge", cfg, policy, task.robot)
-    best = {"truth": np.inf}
+    best = {"closest": np.inf}
     gen, replan = [None], [0]
 
     def sample(state, noise, q_t, guide, costs):
@@ -76,17 +79,20 @@ def closest_replan(task, policy, kappa: float, init: int = 0, condition: str = "
         if gen[0] is None:
             gen[0] = torch.Generator().manual_seed(episode_noise_seed(noise_seed, task_.index, init))
             guided.begin(task_)
-        noise = torch.randn(1, 10, 7, generator=gen[0])  # the noise run_episode drew for this replan
+        noise = torch.randn(1, HORIZON, 7, generator=gen[0])  # the noise run_episode drew for this replan
         q_t = torch.as_tensor(task_.q, dtype=torch.float32)[None]
         truth = nudge.CollisionCost(task_.robot, obstacle_world(task_), d_safe=D_SAFE)
         with torch.no_grad():
             A = policy.sample(state, noise=noise)
+            if not np.array_equal(finish_chunk(policy, A), chunk):
+                raise RuntimeError(f"replan {replan[0]}: the resampled unguided chunk is not the one the episode "
+                                   f"executes (the replan noise is out of step with run_episode's)")
             c = float(truth.diagnostics(guided.decoder(A, q_t)[0]).min_clearance.min())
-            if c < best["truth"]:
+            if c < best["closest"]:
                 view = task_.render()
                 guide = guided.make_guide(task_.esdf(view), task_.robot)
                 costs = {"esdf": guide.cost, "truth": truth}
-                best.update(truth=c, replan=replan[0], q_t=q_t[0].numpy(), esdf_world=task_.esdf(view, frame="world"),
+                best.update(closest=c, replan=replan[0], q_t=q_t[0].numpy(), esdf_world=task_.esdf(view, frame="world"),
                             obstacles=[(np.asarray(o.center, float), float(o.radius)) for o in task_.obstacles],
                             unguided=sample(state, noise, q_t, None, costs), guided=sample(state, noise, q_t, guide, costs))
         replan[0] += 1

@@ -7,10 +7,13 @@ rollouts are deterministic on a CPU)::
 
 writes ``sphere.md`` (our table beside the paper's), ``sphere.json`` (every number,
 per-episode records, seeds, kappa, machine), ``sphere_paths.png`` (TCP paths of a few
-episodes per method), ``sphere_metrics.png`` (the metrics as bars) and
-``sphere_denoising.png`` (one chunk's clean estimates across the 10 denoising steps,
-unguided beside guided) and ``sphere_rho_sweep.png`` (NUDGE over a wider range of rho
-against the baselines). ``--quick`` runs 8 episodes, no sweep: a smoke test for CI, not a result.
+episodes per method, the arm's spheres at a contact step), ``sphere_metrics.png`` (the
+metrics as bars) and ``sphere_denoising.png`` (one chunk's clean estimates across the 10
+denoising steps, unguided beside guided, and their sphere clearances) and
+``sphere_rho_sweep.png`` (NUDGE over a wider range of rho against the baselines).
+``--quick`` runs 8 episodes, no sweep: a smoke test for CI, not a result.
+``--redraw-figures`` redraws the figures of a finished run from its ``sphere.json``
+(:func:`redraw_figures`).
 
 Seeds: test episodes ``seed`` (default 1), calibration episodes ``calib_seed`` (2,
 disjoint from the test set), sampler noise ``noise_seed`` (0, identical for every
