@@ -59,6 +59,9 @@ def test_contact_poses_name_the_links_bullet_reports_at_contact_steps(demo):
     assert 1 <= len(poses) <= 3 and all(t in steps for t, _ in poses)
     assert poses[0][0] == steps[0] and poses[-1][0] == steps[-1]  # spread from the first contact step to the last
     assert all(links and set(links) <= set(per["touching_links"][e]) for _, links in poses)
+    (t, _), = contact_poses(checker, qs["Vanilla"][e], contact["Vanilla"][e], episodes.box_center[e],
+                             episodes.box_half[e], n=1)
+    assert t == steps[(len(steps) - 1) // 2] or t == steps[len(steps) // 2]  # the middle contact step
     free = next(i for i, hit in enumerate(per["collided"]) if not hit)
     assert contact_poses(checker, qs["Vanilla"][free], contact["Vanilla"][free], episodes.box_center[free],
                          episodes.box_half[free]) == []

@@ -73,7 +73,8 @@ _ARM = "#8a9bb0"      # the rest of the arm's spheres at a contact step
 
 
 def contact_poses(checker, q_all: torch.Tensor, contact: torch.Tensor, center, half, n: int = 2) -> list[tuple[int, list[str]]]:
-    """Up to ``n`` contact steps of one episode, spread over its contact steps, and the links
+    """Up to ``n`` contact steps of one episode (its middle contact step for ``n = 1``, else
+    spread from the first to the last), and the links
     Bullet reports touching the box on the motion into each.
 
     Args:
@@ -92,7 +93,9 @@ def contact_poses(checker, q_all: torch.Tensor, contact: torch.Tensor, center, h
     steps = torch.nonzero(torch.as_tensor(contact)).flatten()
     if not len(steps) or n < 1:
         return []
-    steps = sorted({int(steps[i]) for i in np.linspace(0, len(steps) - 1, min(n, len(steps))).round().astype(int)})
+    # n = 1: the middle contact step; more: spread from the first to the last
+    at = [(len(steps) - 1) / 2] if n == 1 else np.linspace(0, len(steps) - 1, min(n, len(steps)))
+    steps = sorted({int(steps[int(round(float(i)))]) for i in at})
     q_sub = motion_substeps(torch.as_tensor(q_all, dtype=torch.float64))[steps]          # [n, 3, 7]
     c, h = (torch.as_tensor(x, dtype=torch.float64).reshape(1, 3).repeat(len(steps), 1) for x in (center, half))
     links = checker.touching_links(q_sub, c, h, torch.ones(q_sub.shape[:2], dtype=torch.bool))
@@ -163,9 +166,9 @@ def paths_figure(record: dict, tcp: dict, contact: dict, episodes: Episodes, tas
                 ax.set_title(name.replace(" (chosen on calibration)", "*"), fontsize=9)
     star = " (* rho chosen on the calibration episodes)" if any("(chosen" in n for n in names) else ""
     steps = "its middle contact step" if arm_steps == 1 else f"{arm_steps} contact steps"
-    arm = (f"\nspheres: the arm at {steps}, red where a link Bullet reports touching\n"
-           f"meets the box, grey the rest of the arm near it") if q is not None else ""
-    fig.suptitle(f"TCP paths (red: robot touching the box; dot: start; star: goal){star}{arm}",
+    arm = (f"\nspheres: the arm at {steps}; red where a link\nthat Bullet reports touching meets the box, "
+           f"grey the rest\nof the arm near the sphere") if q is not None else ""
+    fig.suptitle(f"TCP paths (red: robot touching the box;\ndot: start; star: goal){star}{arm}",
                  fontsize=10 if len(names) > 3 else 8)
     fig.tight_layout()
     fig.savefig(png, dpi=90)
