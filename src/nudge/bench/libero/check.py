@@ -143,6 +143,9 @@ def sphere_check(task, inits=range(3), seed: int = 0, band: float = 0.10) -> dic
 
 
 def figures(task, out_dir: str, init: int = 0, seed: int = 0) -> list[str]:
+    """The pictures of the conditions (``libero_one_obstacle.png``, ``libero_three_obstacles.png``)
+    and the denoising figure (``libero_denoising.png``, :func:`.figures.denoising_figure`) of
+    init state ``init`` into ``out_dir``; returns their paths."""
     import os
 
     import matplotlib
@@ -187,6 +190,13 @@ def figures(task, out_dir: str, init: int = 0, seed: int = 0) -> list[str]:
         fig.savefig(p)
         plt.close(fig)
         paths.append(p)
+    from .demo import DEMO_KAPPA
+    from .figures import denoising_figure
+    from .policy import load_pretrained
+
+    # before the 256 px camera closes: closing its GL context first breaks the task's own renderer
+    paths.append(str(denoising_figure(task, load_pretrained(), DEMO_KAPPA, os.path.join(out_dir, "libero_denoising.png"),
+                                      init=init, seed=seed)))
     cam.close()
     return paths
 
