@@ -52,6 +52,32 @@ def test_malformed_sphere_files_raise(tmp_path):
         load_spheres(tmp_path / "absent.yml")
 
 
+def test_sphere_files_are_read_strictly(tmp_path):
+    """Sphere files come from elsewhere (cuRobo configs, other projects): an alias bomb, a key
+    given twice or a huge file is a ValueError naming the file, at once (was: yaml.safe_load
+    expanded the aliases and kept the last of two keys)."""
+    import time
+
+    bomb = tmp_path / "bomb.yml"
+    lines = ["a0: &a0 [{center: [0, 0, 0], radius: 0.05}]"]
+    lines += [f"a{i}: &a{i} [*a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}]"
+              for i in range(1, 12)]
+    bomb.write_text("\n".join(lines + ["collision_spheres: {panda_link1: *a11}"]) + "\n")
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=r"bomb\.yml.*anchors and aliases"):
+        load_spheres(bomb)
+    assert time.perf_counter() - t0 < 2.0
+    twice = tmp_path / "twice.yml"
+    twice.write_text("collision_spheres:\n  panda_link1:\n    - {center: [0, 0, 0], radius: 0.05, radius: 0.5}\n")
+    with pytest.raises(ValueError, match=r"twice\.yml.*'radius' is given twice"):
+        load_spheres(twice)
+    huge = tmp_path / "huge.yml"
+    with open(huge, "wb") as f:
+        f.truncate(nudge.robot.spheres.MAX_SPHERE_FILE_BYTES + 1)
+    with pytest.raises(ValueError, match=r"huge\.yml.*over the"):
+        load_spheres(huge)
+
+
 def test_payload_attaches_at_an_offset():
     robot = nudge.load_robot("panda")
     held = robot.with_payload(Payload(link="panda_hand", offset=(0.0, 0.0, 0.1034), radius=0.07))

@@ -24,8 +24,15 @@ from typing import Iterable, Mapping, Sequence
 import yaml
 
 from .._checks import MAX_LENGTH
+from .._yaml import load_strict, read_capped
 
-__all__ = ["CollisionSphere", "Payload", "load_spheres", "save_spheres", "parse_spheres", "spheres_to_dict"]
+__all__ = ["CollisionSphere", "Payload", "load_spheres", "save_spheres", "parse_spheres", "spheres_to_dict",
+           "MAX_SPHERE_FILE_BYTES", "MAX_SPHERE_FILE_NODES"]
+
+#: Size cap of a sphere file (bytes): a robot's spheres take a few kB (cuRobo's Panda: 4 kB).
+MAX_SPHERE_FILE_BYTES = 10_000_000
+#: The most YAML values a sphere file may hold (a sphere is about 6: its mapping, centre and radius).
+MAX_SPHERE_FILE_NODES = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -135,7 +142,9 @@ def load_spheres(path: str | Path) -> list[CollisionSphere]:
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: unreadable bytes or YAML (NUL bytes, bad UTF-8, syntax), a layout
+        ValueError: unreadable bytes or YAML (NUL bytes, bad UTF-8, syntax), a file over
+            :data:`MAX_SPHERE_FILE_BYTES`, YAML anchors or aliases (an alias bomb), merge keys
+            or a key given twice (read strictly, as scene files are: ``nudge._yaml``), a layout
             that is not a sphere file, or an entry whose centre or radius is not a
             finite number (``.inf``, ``.nan``): the message names the file, the link and
             the entry index.
@@ -143,11 +152,9 @@ def load_spheres(path: str | Path) -> list[CollisionSphere]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"sphere file not found: {path}")
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = yaml.safe_load(f)
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: not a readable YAML sphere file: {exc}") from None
+    text = read_capped(path, MAX_SPHERE_FILE_BYTES, "sphere file", "a robot's spheres take a few kB")
+    data = load_strict(text, str(path), MAX_SPHERE_FILE_NODES, "sphere file", "a readable YAML sphere file",
+                       f"more than a sphere file needs (at most {MAX_SPHERE_FILE_NODES:,})")
     try:
         return parse_spheres(data or {})
     except ValueError as exc:

@@ -27,13 +27,11 @@ index, name and key.
 from __future__ import annotations
 
 import inspect
-import re
 from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
 
-import yaml
-
+from nudge._yaml import MAX_DEPTH, load_strict, read_capped
 from nudge.world.base import SDF
 from nudge.world.compose import Union
 from nudge.world.primitives import Box, Capsule, Cylinder, HalfSpace, Sphere
@@ -52,109 +50,6 @@ MAX_OBSTACLES = 1000
 #: The most YAML values (scalars, lists, mappings) one entry may take: the parse stops past
 #: ``NODES_PER_OBSTACLE * (max_obstacles + 1)``, so a long file is refused before it is all read.
 NODES_PER_OBSTACLE = 64
-#: Deepest nesting of YAML collections accepted (a scene needs 4: file, list, entry, matrix).
-MAX_DEPTH = 8
-
-_NUMBER = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$")
-
-
-class _SceneLoader(yaml.SafeLoader):
-    """PyYAML's safe loader without anchors or aliases, with bounded nesting and YAML 1.2's
-    exponent floats (``1e-3``); :func:`_check_keys` refuses merge and duplicate keys."""
-
-    def __init__(self, text: str, name: str, max_nodes: int):
-        super().__init__(text)
-        self.name = name  # the file, in the marks of YAML errors
-        self._depth = 0
-        self._nodes, self._max_nodes = 0, max_nodes
-
-    def compose_node(self, parent, index):
-        event = self.peek_event()
-        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
-            raise yaml.composer.ComposerError(
-                None, None, "YAML anchors and aliases (&name, *name) are not allowed in a scene file: "
-                "write each obstacle out", event.start_mark)
-        self._nodes += 1
-        if self._nodes > self._max_nodes:
-            raise yaml.composer.ComposerError(
-                None, None, f"more than {self._max_nodes:,} YAML values, more than max_obstacles entries hold "
-                f"(at most {NODES_PER_OBSTACLE} each)", event.start_mark)
-        if isinstance(event, (yaml.SequenceStartEvent, yaml.MappingStartEvent)):
-            self._depth += 1
-            if self._depth > MAX_DEPTH:
-                raise yaml.composer.ComposerError(
-                    None, None, f"nesting deeper than {MAX_DEPTH} levels", event.start_mark)
-            try:
-                return super().compose_node(parent, index)
-            finally:
-                self._depth -= 1
-        return super().compose_node(parent, index)
-
-
-def _check_keys(node: yaml.Node | None, file: str, path: str = "") -> None:
-    """Refuse merge keys, non-scalar keys and keys given twice anywhere under ``node``;
-    ``path`` is the node's place (``obstacles[2].center``) for the message."""
-    if isinstance(node, yaml.SequenceNode):
-        for i, child in enumerate(node.value):
-            _check_keys(child, file, f"{path}[{i}]")
-    elif isinstance(node, yaml.MappingNode):
-        seen: set[tuple[str, str]] = set()
-        for key_node, value_node in node.value:
-            where = f"{file}: {path or 'top level'}"
-            line = f"(line {key_node.start_mark.line + 1})"
-            if key_node.tag == "tag:yaml.org,2002:merge":
-                raise ValueError(f"{where}: merge keys (<<) are not allowed in a scene file {line}")
-            if not isinstance(key_node, yaml.ScalarNode):
-                raise ValueError(f"{where}: a key must be a name, not a collection {line}")
-            key = (key_node.tag, key_node.value)
-            if key in seen:
-                raise ValueError(f"{where}: key {key_node.value!r} is given twice {line}")
-            seen.add(key)
-            _check_keys(value_node, file, f"{path}.{key_node.value}" if path else key_node.value)
-
-
-_SceneLoader.add_implicit_resolver("tag:yaml.org,2002:float", _NUMBER, list("-+0123456789."))
-
-
-def _read(p: Path, max_bytes: int) -> str:
-    """The file's text, refused above ``max_bytes`` (checked before reading, and while
-    reading, for files whose size the file system does not report)."""
-    try:
-        size = p.stat().st_size
-        if size > max_bytes:
-            raise ValueError(f"scene file {str(p)!r} is {size:,} bytes, over the {max_bytes:,}-byte limit "
-                             f"(max_bytes): a scene of primitives is a few kB")
-        with p.open("rb") as f:
-            data = f.read(max_bytes + 1)
-    except OSError as exc:
-        raise ValueError(f"cannot read the scene file {str(p)!r}: {exc}") from exc
-    if len(data) > max_bytes:
-        raise ValueError(f"scene file {str(p)!r} holds more than {max_bytes:,} bytes, the limit (max_bytes): "
-                         f"a scene of primitives is a few kB")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"scene file {str(p)!r} is not UTF-8 text: {exc}") from exc
-
-
-def _parse(text: str, file: str, max_obstacles: int) -> object:
-    """The YAML document of ``text``, read by :class:`_SceneLoader` (``file`` names it)."""
-    errors = (yaml.YAMLError, ValueError, TypeError, OverflowError)  # ValueError: e.g. a 5000-digit int
-    try:
-        loader = _SceneLoader(text, file, NODES_PER_OBSTACLE * (max_obstacles + 1))  # NUL bytes raise here
-        node = loader.get_single_node()
-    except errors as exc:
-        raise _unreadable(file, exc) from None
-    _check_keys(node, file)
-    try:
-        return loader.construct_document(node) if node is not None else None
-    except errors as exc:
-        raise _unreadable(file, exc) from None
-
-
-def _unreadable(file: str, exc: Exception) -> ValueError:
-    return ValueError(f"scene file {file!r} is not a readable scene: {exc}")
-
 
 def _numeric(v: object) -> bool:
     """A number that converts to a float (not a bool), or a non-empty list (of lists) of them."""
@@ -229,8 +124,9 @@ def load_world(path: str | Path, *, types: Mapping[str, type] = PRIMITIVE_TYPES,
             numbers (booleans and strings included), or one the primitive refuses.
     """
     p = Path(path)
-    text = _read(p, max_bytes)
-    data = _parse(text, str(p), max_obstacles)
+    text = read_capped(p, max_bytes, "scene file", "a scene of primitives is a few kB")
+    data = load_strict(text, str(p), NODES_PER_OBSTACLE * (max_obstacles + 1), "scene file", "a readable scene",
+                       f"more than max_obstacles entries hold (at most {NODES_PER_OBSTACLE} each)")
     example = "obstacles: [{type: box, center: [0.45, 0, 0.3], half_extents: [0.05, 0.05, 0.05]}]"
     if not isinstance(data, dict) or not isinstance(data.get("obstacles"), list) or not data["obstacles"]:
         raise ValueError(f"scene file {str(p)!r} must hold a non-empty list 'obstacles' of primitives, e.g. "
