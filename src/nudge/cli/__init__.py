@@ -6,6 +6,7 @@ Commands (:data:`COMMANDS`):
     robots      list the built-in robots and their sphere sets
     demo        the shipped policies with NUDGE: demo sphere (the default), demo libero
     bench       the task benchmarks' commands, from each task's nudge.bench.<task>.cli
+    view        a trace (a guided chunk, a LIBERO episode) in the browser, or the demo's chunk
 
 Each command is a :class:`~nudge.bench.kit.commands.Command` naming a module (or an object
 in one) with `add_arguments(parser)` and `run(args) -> int`; that module is imported only
@@ -45,6 +46,8 @@ COMMANDS = (
     Command("bench", "the task benchmarks: sphere-manifold and LIBERO-Object runs, demonstrations, training, "
                      "studies", "nudge.cli.bench",
             description="The task benchmarks' commands, listed below; each task's are in nudge.bench.<task>.cli."),
+    Command("view", "a trace in the browser (3-D, sliders over chunk and denoising steps): a file, or 'demo' "
+                    "(one guided chunk of the sphere demo); viz extra", "nudge.cli.view"),
 )
 
 # command groups whose module names a DEFAULT sub-command, run when none is given (`nudge demo --episodes 5`)
