@@ -19,7 +19,7 @@ if chromium() is None:
 
 from nudge.viz.viewer import CLEAR, WORLD, export_html, view  # noqa: E402
 
-MIN_PIXELS = 300  # of the robot's and the box's colours in a 1000 x 750 screenshot
+MIN_PIXELS = 200  # of the robot's and the box's colours in a 1000 x 610 screenshot (the box: about 400)
 
 
 @pytest.fixture(scope="module")

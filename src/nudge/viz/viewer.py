@@ -125,12 +125,7 @@ class Viewer:
         cam.look_at = tuple(centre)
         cam.position = tuple(centre + np.array([1.1, -0.75, 0.35]))
         cam.up = (0.0, 0.0, 1.0)
-        look, position = cam.look_at, cam.position
-
-        @self.server.on_client_connect
-        def _(client) -> None:  # a live client starts there too
-            client.camera.up_direction = (0.0, 0.0, 1.0)
-            client.camera.look_at, client.camera.position = look, position
+        self.camera = (tuple(float(x) for x in cam.position), tuple(float(x) for x in cam.look_at))
 
     def _gui_header(self) -> None:
         title = self.meta.get("title") or self.trace.kind
@@ -231,7 +226,7 @@ class Viewer:
         h_slider = gui.add_slider("chunk step", min=0, max=H - 1, step=1, initial_value=H - 1)
         before = gui.add_checkbox("before guidance", False)
         show_plain = gui.add_checkbox("unguided chunk", True)
-        show_swept = gui.add_checkbox("swept spheres", True)
+        show_swept = gui.add_checkbox("swept spheres", False)
         show_spectrum = gui.add_checkbox("denoising spectrum", True)
         self.sliders.update({"denoising step": k_slider, "chunk step": h_slider, "before guidance": before})
         # static pieces: final paths, swept spheres, the spectrum
@@ -340,7 +335,10 @@ class Viewer:
 
     @property
     def url(self) -> str:
-        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+        """The page's address, the camera's start in its query (viser reads it from there)."""
+        (px, py, pz), (lx, ly, lz) = self.camera
+        return (f"http://{self.server.get_host()}:{self.server.get_port()}/?initialCameraPosition={px:.3f},{py:.3f},"
+                f"{pz:.3f}&initialCameraLookAt={lx:.3f},{ly:.3f},{lz:.3f}&initialCameraUp=0,0,1")
 
     def close(self) -> None:
         self.server.stop()
