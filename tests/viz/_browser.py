@@ -58,7 +58,7 @@ class Browser:
                     self.close()
                     raise RuntimeError("Chromium's DevTools endpoint did not come up")
                 time.sleep(0.3)
-        self.ws = connect(ws_url, max_size=None, open_timeout=timeout)
+        self.ws = connect(ws_url, max_size=None, open_timeout=timeout).__enter__()  # closed in close()
         self._id = 0
 
     def call(self, method: str, **params) -> dict:
