@@ -17,7 +17,7 @@
 The robot is drawn as its collision spheres, coloured by clearance (:data:`CLEAR`,
 :data:`NEAR` within ``d_safe``, :data:`HIT` penetrating), over its skeleton (link
 origins joined, :data:`LINK`): the built-in robots ship kinematics without meshes.
-Obstacles are :data:`WORLD` green. Everything is in the robot's base frame, z up.
+Obstacles are :data:`WORLD` green, ESDF voxels :data:`MAP` blue-green. Everything is in the robot's base frame, z up.
 
 :func:`export_html` writes the same scene (the sliders where they stand) as one
 self-contained HTML file (viser's scene serializer and its bundled client).
@@ -39,6 +39,7 @@ CLEAR, NEAR, HIT = (40, 90, 220), (245, 150, 20), (220, 30, 30)  # robot spheres
 UNGUIDED = (220, 60, 60)   # the unguided chunk's path and swept spheres
 GUIDED = (40, 90, 220)     # the guided chunk's
 WORLD = (40, 170, 70)      # obstacles
+MAP = (20, 130, 170)       # ESDF voxels (lighter: farther from a surface)
 LINK = (40, 40, 40)
 #: The denoising spectrum (viridis anchors), first estimate to last.
 SPECTRUM = np.array([(68, 1, 84), (59, 82, 139), (33, 145, 140), (94, 201, 98), (253, 231, 37)], dtype=float)
@@ -201,7 +202,7 @@ class Viewer:
         centers = np.asarray(origin, dtype=np.float32) + (idx[keep].astype(np.float32) + 0.5) * voxel_size
         d = dist[keep].astype(float)
         t = np.clip(d / max(max_d, 1e-6), 0, 1)[:, None]
-        colors = ((1 - t) * np.array(WORLD) + t * np.array((190, 230, 200))).astype(np.uint8)
+        colors = ((1 - t) * np.array(MAP) + t * np.array((190, 225, 235))).astype(np.uint8)
         if len(centers) == 0:
             centers, colors = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8)  # viser wants one point
         return self.server.scene.add_point_cloud(name, centers, colors, point_size=float(voxel_size) * 0.9,

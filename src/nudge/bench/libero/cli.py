@@ -3,7 +3,7 @@
 ``nudge bench libero`` (:class:`Bench`, :mod:`.run`), ``libero-demos`` (:class:`Demos`,
 :mod:`.demos`), ``libero-train`` (:class:`Train`, :mod:`.train`), the studies behind
 docs/libero.md ``libero-check`` (:class:`Check`, :mod:`.check`), ``libero-fidelity``
-(:class:`Fidelity`, :mod:`.fidelity`) and ``libero-video`` (:class:`Video`, :mod:`.video`),
+(:class:`Fidelity`, :mod:`.fidelity`) ``libero-video`` (:class:`Video`, :mod:`.video`) and ``libero-trace`` (:class:`TraceEpisode`, :mod:`.trace`),
 and ``nudge demo libero`` (:data:`DEMO`, :mod:`.demo`). Each ``run`` checks what it can
 before importing torch or the simulator; the simulator needs the ``libero`` extra, which
 the commands name when it is missing.
@@ -24,7 +24,8 @@ from nudge.bench.kit.ranges import parse_flag
 from .env import N_INITS, TASKS, TEST_INITS
 from .obstacles import CONDITIONS
 
-__all__ = ["COMMANDS", "DEMO", "METHOD_KEYS", "Bench", "Demos", "Train", "Check", "Fidelity", "Video", "int_ranges"]
+__all__ = ["COMMANDS", "DEMO", "METHOD_KEYS", "Bench", "Demos", "Train", "Check", "Fidelity", "Video", "TraceEpisode",
+           "int_ranges"]
 
 # the method keys of nudge bench libero (methods.METHODS, the registry; a test keeps the two equal)
 METHOD_KEYS = ("unguided", "omniguide", "rail", "nudge", "nudge-cal", "nudge-verifier", "nudge-verifier-esdf",
@@ -297,6 +298,48 @@ class Video:
         return run(args)
 
 
+class TraceEpisode:
+    """``nudge bench libero-trace``: one recorded episode re-simulated into a trace file for ``nudge view`` (:mod:`.trace`)."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--record", type=Path, default=Path("benchmarks/results/libero"),
+                       help="a nudge bench libero --out folder (its episodes/task<k>.jsonl; default "
+                            "benchmarks/results/libero, the committed run)")
+        p.add_argument("--task", type=int, default=0, help=f"task index 0..{len(TASKS) - 1} (default 0)")
+        p.add_argument("--init", type=int, default=0, help=f"init state 0..{N_INITS - 1} (default 0)")
+        p.add_argument("--condition", default="one", choices=CONDITIONS, help="obstacle condition (default one)")
+        p.add_argument("--method", default="nudge", choices=METHOD_KEYS, help="the record's method (default nudge)")
+        p.add_argument("--max-distance", type=float, default=0.03,
+                       help="keep each replan's ESDF voxels within this distance in m (default 0.03)")
+        p.add_argument("--out", type=Path, default=None,
+                       help="trace file to write (default out/libero/trace_task<k>_init<i>_<condition>_<method>.npz)")
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        import math
+        import sys
+
+        _tasks("--task", str(args.task))
+        int_ranges("--init", str(args.init), 0, N_INITS - 1, "the init states")
+        if not (math.isfinite(args.max_distance) and 0 <= args.max_distance <= 0.2):
+            raise ValueError(f"--max-distance must be in 0..0.2 m, got {args.max_distance}")
+        out = args.out or Path("out/libero") / f"trace_task{args.task}_init{args.init}_{args.condition}_{args.method}.npz"
+        check_writable("--out", out, folder=False)
+        from . import require_libero
+        from .trace import episode_trace, find_record
+
+        find_record(args.record, args.task, args.init, args.condition, args.method)  # before LIBERO loads
+        require_libero()
+        from nudge.viz.trace import save_trace
+
+        trace = episode_trace(args.record, args.task, args.init, args.condition, args.method, args.max_distance)
+        print(trace.meta["note"], file=sys.stderr)
+        print(f"wrote {save_trace(trace, out)} ({out.stat().st_size / 1e3:.0f} kB); open it with: nudge view {out}",
+              file=sys.stderr)
+        return 0
+
+
 COMMANDS = (
     Command("libero", "the LIBERO-Object policy in closed loop, every method and obstacle condition: table, JSON",
             "nudge.bench.libero.cli:Bench"),
@@ -310,6 +353,8 @@ COMMANDS = (
                                "(docs/libero.md)", "nudge.bench.libero.cli:Fidelity"),
     Command("libero-video", "one episode per method as a GIF with the planned TCP path drawn in",
             "nudge.bench.libero.cli:Video"),
+    Command("libero-trace", "one recorded episode re-simulated into a trace file for nudge view (robot, obstacles, "
+                            "each replan's chunk and ESDF)", "nudge.bench.libero.cli:TraceEpisode"),
 )
 
 DEMO = Command("libero", "one NUDGE-guided LIBERO-Object episode with an obstacle, as a GIF (libero extra; "
