@@ -35,7 +35,8 @@ def test_every_option_has_help_and_no_markup():
             assert "``" not in text and ":func:" not in text, f"{prog}: reStructuredText in help: {text!r}"
     assert {"nudge spherize", "nudge serve-esdf", "nudge robots", "nudge demo", "nudge bench sphere",
             "nudge bench sphere-demos", "nudge bench sphere-train", "nudge demo sphere", "nudge demo libero",
-            "nudge bench libero", "nudge bench libero-check", "nudge bench libero-fidelity", "nudge bench libero-video"} <= seen
+            "nudge bench libero", "nudge bench libero-check", "nudge bench libero-fidelity", "nudge bench libero-video",
+            "nudge view", "nudge bench libero-trace"} <= seen
 
 
 @pytest.mark.parametrize("argv, prog, says", [
@@ -55,6 +56,14 @@ def test_every_option_has_help_and_no_markup():
     (["spherize", "/nonexistent/part.stl"], "nudge spherize", "not found"),
     (["spherize", "--urdf", "r.urdf", "--link", "a"], "nudge spherize", "apply to MESH only"),
     (["serve-esdf", "--robot", "kuka"], "nudge serve-esdf", "kuka"),
+    (["view", "/nonexistent/t.npz"], "nudge view", "/nonexistent/t.npz: no such trace file"),
+    (["view", "demo", "--port", "0"], "nudge view", "--port must be in 1..65535, got 0"),
+    (["view", "demo", "--set", "chunk step"], "nudge view", "expected NAME=NUMBER"),
+    (["view", "t.npz", "--save", "x.npz"], "nudge view", "--save writes the trace of 'demo'"),
+    (["bench", "libero-trace", "--init", "3", "--condition", "moving", "--method", "omniguide"],
+     "nudge bench libero-trace", "no episode of method 'omniguide', init 3, condition 'moving'"),
+    (["bench", "libero-trace", "--record", "/nonexistent"], "nudge bench libero-trace", "no /nonexistent/episodes"),
+    (["bench", "libero-trace", "--max-distance", "1"], "nudge bench libero-trace", "--max-distance must be in"),
 ])
 def test_errors_are_one_line_under_the_subcommand_usage(argv, prog, says, capsys):
     with pytest.raises(SystemExit) as exc:

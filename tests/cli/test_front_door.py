@@ -42,7 +42,8 @@ def _in_fresh_python(argv: list[str]) -> dict:
     (["--help"], 0), (["bench", "--help"], 0), (["demo", "--help"], 0), (["demo", "libero", "--help"], 0),
     (["bench", "sphere", "--help"], 0), (["bench", "libero-check", "--help"], 0),
     (["--bogus"], 2), (["bench", "sphere", "--bogus"], 2), (["demo", "--bogus"], 2), (["demo", "--episodes", "0"], 2),
-    (["bench", "libero", "--inits", "3-1"], 2),
+    (["bench", "libero", "--inits", "3-1"], 2), (["view", "--help"], 0), (["view", "/nonexistent/t.npz"], 2),
+    (["bench", "libero-trace", "--method", "omniguide", "--condition", "moving"], 2),
 ])
 def test_help_and_argument_errors_never_import_torch(argv, rc):
     res = _in_fresh_python(argv)

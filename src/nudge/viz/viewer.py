@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .browser import free_port
 from .trace import RunTrace, load_trace
 
 __all__ = ["view", "export_html", "Viewer", "require_viser", "CLEAR", "NEAR", "HIT", "WORLD", "LINK", "SPECTRUM"]
@@ -91,13 +92,17 @@ class Viewer:
     Attributes:
         server: the ``viser.ViserServer``.
         trace: the :class:`~nudge.viz.trace.RunTrace`.
-        sliders: the GUI handles by name (``"denoising step"``, ``"chunk step"``,
-            ``"control step"``, ``"plan step"``, ``"map distance"``); setting a handle's
-            ``value`` from Python redraws the scene as dragging it does.
+        sliders: the GUI handles by name (sliders ``"denoising step"``, ``"chunk step"``,
+            ``"control step"``, ``"plan step"``, ``"map distance"``; checkboxes ``"before
+            guidance"``, ``"unguided chunk"``, ``"swept spheres"``, ``"denoising spectrum"``);
+            setting a handle's ``value`` from Python (or :meth:`set`) redraws the scene as
+            dragging it does.
+        nodes: scene handles of what the controls move: ``"robot"`` (the robot's spheres),
+            ``"ghost"`` (the unguided chunk's, or the planned chunk's, configuration).
     """
 
     def __init__(self, trace: RunTrace, server) -> None:
-        self.trace, self.server, self.sliders = trace, server, {}
+        self.trace, self.server, self.sliders, self.nodes = trace, server, {}, {}
         self.meta, self.a = trace.meta, trace.arrays
         self.d_safe = float(self.meta.get("d_safe", 0.02))
         self.radii = self.a["radii"].astype(np.float32)
@@ -124,7 +129,7 @@ class Viewer:
             centre = (centre + np.asarray(prims[0]["center"], dtype=float)) / 2
         cam = self.server.initial_camera
         cam.look_at = tuple(centre)
-        cam.position = tuple(centre + np.array([1.1, -0.75, 0.35]))
+        cam.position = tuple(centre + np.array([0.25, -1.25, 0.4]))
         cam.up = (0.0, 0.0, 1.0)
         self.camera = (tuple(float(x) for x in cam.position), tuple(float(x) for x in cam.look_at))
 
@@ -229,7 +234,9 @@ class Viewer:
         show_plain = gui.add_checkbox("unguided chunk", True)
         show_swept = gui.add_checkbox("swept spheres", False)
         show_spectrum = gui.add_checkbox("denoising spectrum", True)
-        self.sliders.update({"denoising step": k_slider, "chunk step": h_slider, "before guidance": before})
+        self.sliders.update({"denoising step": k_slider, "chunk step": h_slider, "before guidance": before,
+                             "unguided chunk": show_plain, "swept spheres": show_swept,
+                             "denoising spectrum": show_spectrum})
         # static pieces: final paths, swept spheres, the spectrum
         scene.add_line_segments("/chunk/guided/tcp", _path_segments(g_guided["tcp"]), GUIDED, thickness=0.008)
         plain = [scene.add_line_segments("/chunk/unguided/tcp", _path_segments(g_plain["tcp"]), UNGUIDED,
@@ -243,6 +250,7 @@ class Viewer:
         ghost = self._robot("/chunk/unguided/robot", g_plain, H - 1, opacity=0.35)
         plain.extend(ghost)
         robot = self._robot("/chunk/robot", g_tilde, (K - 1, H - 1))
+        self.nodes.update(robot=robot[0], ghost=ghost[0])
 
         def redraw(_=None) -> None:
             with self._lock:
@@ -275,9 +283,11 @@ class Viewer:
                                   initial_value=min(0.02, d_max) if d_max else 0.0)
         show_plain = gui.add_checkbox("unguided chunk", True)
         status = gui.add_markdown("")
-        self.sliders.update({"control step": t_slider, "plan step": h_slider, "map distance": d_slider})
+        self.sliders.update({"control step": t_slider, "plan step": h_slider, "map distance": d_slider,
+                             "unguided chunk": show_plain})
         robot = self._robot("/episode/robot", g_q, 0)
         ghost = self._robot("/episode/plan/robot", g_plan, (0, H - 1), opacity=0.35)
+        self.nodes.update(robot=robot[0], ghost=ghost[0])
         handles: dict[str, object] = {}
 
         def replan_at(t: int) -> int:
@@ -326,6 +336,24 @@ class Viewer:
         slider.on_update(lambda _: draw(float(slider.value)))
         draw(float(slider.value))
 
+    def set(self, name: str, value) -> None:
+        """Move GUI control ``name`` (a slider or a checkbox) to ``value``, as dragging it does; a
+        ``ValueError`` naming the controls of this trace for another name or a value out of range."""
+        handle = self.sliders.get(name)
+        if handle is None:
+            raise ValueError(f"no control {name!r} in a {self.trace.kind} trace; controls: {', '.join(self.sliders)}")
+        if isinstance(handle.value, bool):
+            handle.value = bool(value)
+            return
+        lo, hi = handle.min, handle.max
+        if not lo <= float(value) <= hi:
+            raise ValueError(f"{name} must be in {lo:g}..{hi:g} for this trace, got {value:g}")
+        handle.value = type(handle.value)(value)
+
+    def set_all(self, values: dict) -> None:
+        for name, value in values.items():
+            self.set(name, value)
+
     # -- output -------------------------------------------------------------------------
     def export_html(self, path: str | Path) -> Path:
         """The scene as it stands now, as one self-contained HTML file (no server needed)."""
@@ -350,14 +378,20 @@ def _as_trace(trace: RunTrace | str | Path) -> RunTrace:
 
 
 def view(trace: RunTrace | str | Path, *, host: str = "127.0.0.1", port: int = 8080, block: bool = True,
-         open_browser: bool = False) -> Viewer:
+         open_browser: bool = False, sliders: dict | None = None) -> Viewer:
     """Serve ``trace`` (a :class:`~nudge.viz.trace.RunTrace` or a trace file) at
-    ``http://host:port`` (module doc). With ``block`` it serves until interrupted (Ctrl-C);
-    otherwise it returns the :class:`Viewer` at once (``viewer.close()`` stops it)."""
+    ``http://host:port`` (module doc), the ``sliders`` (name -> value) set first. With
+    ``block`` it serves until interrupted (Ctrl-C); otherwise it returns the
+    :class:`Viewer` at once (``viewer.close()`` stops it)."""
     trace = _as_trace(trace)
     viser = require_viser()
     server = viser.ViserServer(host=host, port=port, verbose=False)
     viewer = Viewer(trace, server)
+    try:
+        viewer.set_all(sliders or {})
+    except ValueError:
+        server.stop()
+        raise
     if open_browser:
         import webbrowser
 
@@ -373,28 +407,16 @@ def view(trace: RunTrace | str | Path, *, host: str = "127.0.0.1", port: int = 8
     return viewer
 
 
-def export_html(trace: RunTrace | str | Path, path: str | Path, **slider_values) -> Path:
+def export_html(trace: RunTrace | str | Path, path: str | Path, sliders: dict | None = None) -> Path:
     """Write ``trace``'s scene as one self-contained HTML file at ``path`` (viser's static
-    viewer: the scene as drawn, without the sliders' server). ``slider_values`` set
-    sliders first, by name with spaces as underscores (``chunk_step=5``)."""
+    viewer: the scene as drawn, without the sliders' server), the ``sliders`` (name ->
+    value, :meth:`Viewer.set`) set first."""
     trace = _as_trace(trace)
     viser = require_viser()
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
         viewer = Viewer(trace, server)
-        for key, value in slider_values.items():
-            name = key.replace("_", " ")
-            if name not in viewer.sliders:
-                raise ValueError(f"no slider {name!r} in a {trace.kind} trace; sliders: {', '.join(viewer.sliders)}")
-            viewer.sliders[name].value = value
+        viewer.set_all(sliders or {})
         return viewer.export_html(path)
     finally:
         server.stop()
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])

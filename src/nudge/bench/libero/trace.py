@@ -15,10 +15,12 @@ recording (module doc of :mod:`nudge.viz.trace`, kind ``"episode"``):
   ``max_distance``.
 
 Recording reads the simulation and renders views; it never steps it, so the episode is the
-one the planner alone would run. **It can still differ from the record**: MuJoCo's contact
-solver is not bit-reproducible across CPUs, and once the arm touches something the
-trajectories part. The trace's ``outcome`` (in its header) holds the recorded and the
-re-simulated success, steps and contact steps, and ``outcome.matches`` says whether they agree;
+one the planner alone would run. **It can still differ from the record**: floating-point
+results (MuJoCo's solver, torch's kernels) are not bit-identical across CPUs, a replan's
+chunk can differ in its last bits, and after a contact, or at the step LIBERO's success
+test flips, the outcome can move. The trace's ``outcome`` (in its header) holds the recorded and the
+re-simulated success, steps and contact steps, and ``outcome.matches`` says whether they agree
+(None for an episode cut short with ``max_steps``);
 the header's ``note`` says so in words.
 """
 
@@ -105,8 +107,9 @@ class _Recorder:
 
 
 def episode_trace(record: str | Path, task_index: int, init: int, condition: str, method: str,
-                  max_distance: float = 0.03):
-    """Re-simulate one recorded episode and return its trace (module doc)."""
+                  max_distance: float = 0.03, max_steps: int | None = None):
+    """Re-simulate one recorded episode and return its trace (module doc); ``max_steps``
+    cuts it short (default: the record's own budget; a cut episode's outcome is not compared)."""
     import torch
 
     from nudge.viz.trace import RunTrace, add_joints, esdf_voxels, robot_meta
@@ -120,6 +123,10 @@ def episode_trace(record: str | Path, task_index: int, init: int, condition: str
     rec = find_record(record, task_index, init, condition, method)
     settings = rec["settings"]
     cfg, seed = _config(settings)
+    if max_steps is not None:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, max_steps=int(max_steps))
     torch.set_num_threads(1)
     task, policy = LiberoTask(task_index), load_pretrained()
     try:
@@ -162,11 +169,13 @@ def episode_trace(record: str | Path, task_index: int, init: int, condition: str
     recorded = {k: rec[k] for k in OUTCOME_KEYS}
     resim = {"success": bool(again.success), "steps": int(again.steps), "contact_steps": int(again.contact_steps),
              "first_contact": again.first_contact}
-    matches = recorded == resim
-    note = (f"task {task_index}, init {init}, condition {condition!r}, {rec['method']}: "
-            + ("re-simulated as recorded" if matches else
-               f"the re-simulated episode differs from the record (recorded {recorded}, re-simulated {resim}): "
-               f"MuJoCo's contacts are not bit-reproducible across CPUs"))
+    matches = recorded == resim if max_steps is None else None
+    def said(o):
+        return (f"{'success' if o['success'] else 'failure'} in {o['steps']} steps, {o['contact_steps']} contact "
+                f"steps")
+
+    note = f"re-simulated: {said(resim)}" + ("" if matches else f"; the record: {said(recorded)} (see docs/viewer.md)"
+                                             if matches is False else f" (cut at {max_steps} steps)")
     meta = {"kind": "episode", **rmeta, "d_safe": float(cfg.d_safe), "world": {"primitives": []},
             "title": f"LIBERO-Object task {task_index}, init {init}, {condition} obstacle(s): {rec['method']}",
             "note": note, "outcome": {"recorded": recorded, "resimulated": resim, "matches": matches},

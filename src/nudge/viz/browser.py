@@ -1,7 +1,11 @@
 """Headless Chromium driven over its DevTools protocol: load a page, take screenshots.
 
-Debian's ``chromium`` package (scripts/install_chromium.sh). The browser runs with a fresh
-profile, no GPU (WebGL through SwiftShader), nothing fetched from the network on its own.
+For the viewer's static images (``nudge view FILE --screenshot PNG``) and its browser test.
+Chromium is Debian's ``chromium`` package (scripts/install_chromium.sh). It runs with
+:data:`FLAGS`: headless, no sandbox, no GPU (WebGL through SwiftShader), nothing fetched
+from the network on its own, and a fresh profile per :class:`Browser`. The DevTools
+client is ``websockets``' (a dependency of viser, the ``viz`` extra); images are decoded
+with Pillow.
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ import time
 import urllib.request
 
 import numpy as np
+
+__all__ = ["FLAGS", "Browser", "chromium", "free_port", "hue_pixels", "settled", "screenshot"]
 
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -71,6 +77,11 @@ class Browser:
                     raise RuntimeError(f"{method}: {msg['error']}")
                 return msg["result"]
 
+    def hide_notifications(self) -> None:
+        """Remove the page's pop-up notifications (viser's "software WebGL" notice) from the picture."""
+        self.call("Runtime.evaluate", expression="document.querySelectorAll('.mantine-Notification-root, "
+                                                  "[class*=Notification]').forEach(e => e.remove())")
+
     def screenshot(self) -> np.ndarray:
         from PIL import Image
 
@@ -103,3 +114,34 @@ def hue_pixels(img: np.ndarray, rgb, tol: int = 45) -> int:
     shaded = np.clip(x * scale, 0, 255)
     close = np.abs(shaded - ref).max(-1) < tol
     return int((close & (x.max(-1) > 60)).sum())
+
+
+def settled(browser: Browser, until=lambda img: True, timeout: float = 90.0, pause: float = 1.0) -> np.ndarray:
+    """Screenshots until ``until(img)`` holds and two in a row agree (the page has drawn),
+    or ``timeout`` seconds pass; the last one."""
+    deadline, last = time.monotonic() + timeout, None
+    while True:
+        img = browser.screenshot()
+        if until(img) and last is not None and np.array_equal(img, last):
+            return img
+        if time.monotonic() > deadline:
+            return img
+        last = img
+        time.sleep(pause)
+
+
+def screenshot(url: str, path, size=(1000, 700), timeout: float = 90.0):
+    """Load ``url`` in headless Chromium, wait until it has drawn, save a PNG at ``path``."""
+    from pathlib import Path
+
+    from PIL import Image
+
+    if chromium() is None:
+        raise OSError("headless Chromium is not installed: run scripts/install_chromium.sh (Debian's chromium)")
+    with Browser(url, size=size, timeout=timeout) as b:
+        settled(b, timeout=timeout)
+        b.hide_notifications()
+        img = settled(b, timeout=10.0)
+    path = Path(path)
+    Image.fromarray(img).save(path)
+    return path

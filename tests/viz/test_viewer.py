@@ -1,0 +1,88 @@
+"""The viewer's scene without a browser: both kinds of trace build, the controls move and
+refuse what a trace does not have; the committed LIBERO trace is the committed run's episode."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nudge.viz.trace import load_trace
+
+REPO = Path(__file__).resolve().parents[2]
+LIBERO_TRACE = REPO / "benchmarks" / "results" / "libero" / "traces" / "task0_init0_one_nudge.npz"
+
+
+def test_the_committed_libero_trace_is_an_episode_of_the_committed_run():
+    trace = load_trace(LIBERO_TRACE)
+    assert trace.kind == "episode" and LIBERO_TRACE.stat().st_size < 500_000
+    a, meta = trace.arrays, trace.meta
+    line = next(json.loads(x) for x in (REPO / "benchmarks/results/libero/episodes/task0.jsonl").read_text().splitlines()
+                if json.loads(x)["init"] == 0 and json.loads(x)["condition"] == "one"
+                and json.loads(x)["method_key"] == "nudge")
+    assert meta["outcome"]["recorded"] == {k: line[k] for k in ("success", "steps", "contact_steps", "first_contact")}
+    assert meta["record"]["settings"] == line["settings"]
+    assert meta["outcome"]["matches"] == (meta["outcome"]["recorded"] == meta["outcome"]["resimulated"])
+    T, R = a["q"].shape[0], len(a["replan_steps"])
+    assert T == meta["outcome"]["resimulated"]["steps"] + 1
+    assert a["plans"].shape == (R, 10, 7) and a["obstacles"].shape[:2] == (T, 1)
+    assert np.all(np.diff(a["replan_steps"]) == meta["exec_steps"]) and a["esdf_offsets"][-1] == len(a["esdf_voxels"])
+    # the recorded obstacle, in the base frame
+    T_wb = np.asarray(meta["T_world_base"])
+    centre = np.linalg.inv(T_wb) @ np.array([*line["obstacles"][0][:3], 1.0])
+    np.testing.assert_allclose(a["obstacles"][0, 0, :3], centre[:3], atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def server():
+    viser = pytest.importorskip("viser", reason="the viewer needs the viz extra: pip install 'nudge-robotics[viz]'")
+    from nudge.viz.browser import free_port
+
+    s = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    yield s
+    s.stop()
+
+
+def test_an_episode_scene_builds_and_its_controls_move(server):
+    from nudge.viz.viewer import Viewer
+
+    viewer = Viewer(load_trace(LIBERO_TRACE), server)
+    assert {"control step", "plan step", "map distance", "unguided chunk"} <= set(viewer.sliders)
+    robot = viewer.nodes["robot"]
+    start = np.array(robot.batched_positions)
+    viewer.set("control step", 60)
+    assert not np.allclose(np.array(robot.batched_positions), start)
+    with pytest.raises(ValueError, match="no control 'chunk step' in a episode trace"):
+        viewer.set("chunk step", 1)
+    T = viewer.trace.arrays["q"].shape[0]
+    with pytest.raises(ValueError, match=f"control step must be in 0..{T - 1} for this trace, got 1000"):
+        viewer.set("control step", 1000)
+
+
+def test_a_chunk_scene_builds_and_its_controls_move(server):
+    import torch
+
+    import nudge
+    from nudge.samplers import ddim_sample
+    from nudge.viz.trace import trace_guided_run
+    from nudge.viz.viewer import Viewer
+    from nudge.world import Box
+
+    robot = nudge.load_robot("panda").with_spheres("arm_hand")
+    q_t = robot.pose("ready").float()[None]
+    guide = nudge.Guide(nudge.CollisionCost(robot, Box([0.45, 0, 0.45], [0.05, 0.05, 0.05])),
+                        nudge.decoders.JointDelta(robot), w=0.05)
+    noise = 0.05 * torch.randn(1, 5, 7, generator=torch.Generator().manual_seed(0))
+    trace = trace_guided_run(lambda g: ddim_sample(lambda x, t, c: x - 0.02, None, q_t=q_t, guide=g, num_steps=3,
+                                                   noise=noise, return_trace=True), guide, q_t)
+    viewer = Viewer(trace, server)
+    spheres = viewer.nodes["robot"]
+    np.testing.assert_allclose(spheres.batched_positions, trace.arrays["q_tilde__spheres"][-1, -1], atol=1e-3)
+    viewer.set("chunk step", 0)
+    viewer.set("denoising step", 1)
+    viewer.set("before guidance", True)
+    np.testing.assert_allclose(spheres.batched_positions, trace.arrays["q_hat__spheres"][0, 0], atol=1e-3)
+    with pytest.raises(ValueError, match="denoising step must be in 1..3"):
+        viewer.set("denoising step", 4)
