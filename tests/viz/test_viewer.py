@@ -68,16 +68,19 @@ def test_a_chunk_scene_builds_and_its_controls_move(server):
     from nudge.samplers import ddim_sample
     from nudge.viz.trace import trace_guided_run
     from nudge.viz.viewer import Viewer
-    from nudge.world import Box
+    from nudge.world import Box, Capsule, Cylinder, HalfSpace, Sphere, Union
 
     robot = nudge.load_robot("panda").with_spheres("arm_hand")
     q_t = robot.pose("ready").float()[None]
-    guide = nudge.Guide(nudge.CollisionCost(robot, Box([0.45, 0, 0.45], [0.05, 0.05, 0.05])),
-                        nudge.decoders.JointDelta(robot), w=0.05)
+    world = Union([Box([0.45, 0, 0.45], [0.05, 0.05, 0.05]), Sphere([0.3, 0.3, 0.5], 0.05),
+                   Capsule([0.3, -0.3, 0.2], [0.3, -0.3, 0.6], 0.03), Cylinder([0.6, 0.2, 0.1], 0.05, 0.1, [0, 0, 1]),
+                   HalfSpace([0, 0, 1], -0.01)])
+    guide = nudge.Guide(nudge.CollisionCost(robot, world), nudge.decoders.JointDelta(robot), w=0.05)
     noise = 0.05 * torch.randn(1, 5, 7, generator=torch.Generator().manual_seed(0))
     trace = trace_guided_run(lambda g: ddim_sample(lambda x, t, c: x - 0.02, None, q_t=q_t, guide=g, num_steps=3,
                                                    noise=noise, return_trace=True), guide, q_t)
     viewer = Viewer(trace, server)
+    assert [p["type"] for p in trace.meta["world"]["primitives"]] == ["box", "sphere", "capsule", "cylinder", "halfspace"]
     spheres = viewer.nodes["robot"]
     np.testing.assert_allclose(spheres.batched_positions, trace.arrays["q_tilde__spheres"][-1, -1], atol=1e-3)
     viewer.set("chunk step", 0)
@@ -86,3 +89,28 @@ def test_a_chunk_scene_builds_and_its_controls_move(server):
     np.testing.assert_allclose(spheres.batched_positions, trace.arrays["q_hat__spheres"][0, 0], atol=1e-3)
     with pytest.raises(ValueError, match="denoising step must be in 1..3"):
         viewer.set("denoising step", 4)
+
+
+def test_a_voxel_map_is_drawn_within_the_chosen_distance(server):
+    import torch
+
+    import nudge
+    from nudge.samplers import ddim_sample
+    from nudge.viz.trace import trace_guided_run
+    from nudge.viz.viewer import Viewer
+    from nudge.world import VoxelESDF
+
+    robot = nudge.load_robot("panda").with_spheres("arm_hand")
+    q_t = robot.pose("ready").float()[None]
+    pts = torch.tensor([[0.45, 0.0, 0.45], [0.47, 0.0, 0.45], [0.45, 0.02, 0.47]])
+    esdf = VoxelESDF.from_points(pts, origin=(0.2, -0.3, 0.2), extent=(0.6, 0.6, 0.6), voxel_size=0.02)
+    guide = nudge.Guide(nudge.CollisionCost(robot, esdf), nudge.decoders.JointDelta(robot), w=0.05)
+    noise = 0.05 * torch.randn(1, 4, 7, generator=torch.Generator().manual_seed(1))
+    trace = trace_guided_run(lambda g: ddim_sample(lambda x, t, c: x - 0.02, None, q_t=q_t, guide=g, num_steps=2,
+                                                   noise=noise, return_trace=True), guide, q_t, max_distance=0.06)
+    viewer = Viewer(trace, server)
+    dist = trace.arrays["world_voxel_distance"].astype(float)
+    for d in (0.0, 0.02, 0.06):
+        viewer.set("map distance", d)
+        shown = viewer.nodes["map"]
+        assert len(shown.points) == max(int((dist <= d).sum()), 1) and shown.visible == bool((dist <= d).any())

@@ -98,7 +98,8 @@ class Viewer:
             setting a handle's ``value`` from Python (or :meth:`set`) redraws the scene as
             dragging it does.
         nodes: scene handles of what the controls move: ``"robot"`` (the robot's spheres),
-            ``"ghost"`` (the unguided chunk's, or the planned chunk's, configuration).
+            ``"ghost"`` (the unguided chunk's, or the planned chunk's, configuration), ``"map"``
+            (the ESDF voxels shown).
     """
 
     def __init__(self, trace: RunTrace, server) -> None:
@@ -190,7 +191,7 @@ class Viewer:
                     a, b = c - p["half_height"] * axis, c + p["half_height"] * axis
                     mesh = trimesh.creation.cylinder(radius=float(p["radius"]), height=2 * float(p["half_height"]))
                 mesh.apply_transform(trimesh.geometry.align_vectors([0, 0, 1], (b - a) / max(np.linalg.norm(b - a), 1e-9)))
-                mesh.apply_translation((a + b) / 2 if kind == "cylinder" else (a + b) / 2)
+                mesh.apply_translation((a + b) / 2)  # trimesh builds both centred on the origin, along z
                 out.append(scene.add_mesh_simple(name, mesh.vertices.astype(np.float32), mesh.faces.astype(np.uint32),
                                                  color=WORLD, opacity=0.85))
             elif kind == "halfspace":
@@ -210,8 +211,9 @@ class Viewer:
         colors = ((1 - t) * np.array(MAP) + t * np.array((190, 225, 235))).astype(np.uint8)
         if len(centers) == 0:
             centers, colors = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8)  # viser wants one point
-        return self.server.scene.add_point_cloud(name, centers, colors, point_size=float(voxel_size) * 0.9,
-                                                 point_shape="square", visible=bool(keep.any()))
+        self.nodes["map"] = self.server.scene.add_point_cloud(name, centers, colors, point_size=float(voxel_size) * 0.9,
+                                                              point_shape="square", visible=bool(keep.any()))
+        return self.nodes["map"]
 
     # -- a chunk ------------------------------------------------------------------------
     def _build_chunk(self) -> None:
