@@ -187,6 +187,13 @@ def test_the_verifier_fails_closed_when_its_live_map_is_gone(robot):
     assert verdict.reason.startswith("no map: ") and "no ESDF snapshot" in verdict.reason
     A = torch.rand(1, H, 7, dtype=torch.float64)
     assert nv.guide(A, q_t, step=1, num_steps=10)[1].reason == "empty world"
+    # the live map beside a known table (a Union) or moved into the robot's frame (a Transform):
+    # still refused (was: safe=True, the composite world reading as one that has its map)
+    table = nudge.world.Box(center=(0.5, 0.0, -0.05), half_extents=(0.4, 0.4, 0.05))
+    for world in (nudge.world.Union([nobody, table]), nudge.world.Transform(nobody, torch.eye(4)),
+                  nudge.world.Union([table, nudge.world.Transform(nobody, torch.eye(4))])):
+        out, verdict = _live_verifier(robot, world)(sweep, q_t)
+        assert not bool(verdict.safe.any()) and "no ESDF snapshot" in verdict.reason, type(world).__name__
     nobody.client.close()
     # a real server with the box: the sweep is refused for its clearance, the safe chunk runs
     server = EsdfServer("tcp://127.0.0.1:*", "tcp://127.0.0.1:*", (0.1, -0.5, 0.0), extent=(0.9, 1.0, 0.9)).start()

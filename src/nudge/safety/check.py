@@ -12,6 +12,7 @@ from typing import Callable
 import torch
 
 from nudge.cost import CollisionCost
+from nudge.world.base import map_status
 
 __all__ = ["execute_deltas", "map_status", "Checked", "SafetyCheck"]
 
@@ -39,18 +40,6 @@ def execute_deltas(q_t: torch.Tensor, deltas: torch.Tensor, lower: torch.Tensor,
         q = torch.minimum(torch.maximum(q + d, lower), upper)
         out.append(q)
     return torch.stack(out, dim=-2) if out else deltas.clone()
-
-
-def map_status(world) -> str:
-    """Why ``world`` has no usable map now, or '' when it has one.
-
-    The availability protocol: a world that can be without a map (a
-    :class:`~nudge.world.service.LiveWorld`, an :class:`~nudge.world.EmptyWorld` standing
-    for "no map") has a method ``map_status() -> str``; any other SDF (primitives, a voxel
-    ESDF loaded from a file) always has its map.
-    """
-    status = getattr(world, "map_status", None)
-    return str(status()) if callable(status) else ""
 
 
 def _rows(mask: torch.Tensor) -> list[int]:

@@ -11,7 +11,7 @@ from typing import Protocol, runtime_checkable
 
 import torch
 
-__all__ = ["SDF", "EmptyWorld", "distance_kernel"]
+__all__ = ["SDF", "EmptyWorld", "distance_kernel", "map_status"]
 
 
 @runtime_checkable
@@ -78,3 +78,16 @@ class EmptyWorld:
 def distance_kernel(world: SDF):
     """``world.distance_unchecked`` where the field has one, else its ``distance``."""
     return getattr(world, "distance_unchecked", None) or world.distance
+
+
+def map_status(world) -> str:
+    """Why ``world`` has no usable map now, or '' when it has one.
+
+    The availability protocol: a world that can be without a map (a
+    :class:`~nudge.world.service.LiveWorld`, an :class:`EmptyWorld` standing for "no map",
+    and a ``Union`` or ``Transform`` holding one) has a method ``map_status() -> str``; any
+    other SDF (primitives, a voxel ESDF loaded from a file) always has its map. A safety
+    check refuses every chunk on a world without its map (:mod:`nudge.safety`).
+    """
+    status = getattr(world, "map_status", None)
+    return str(status()) if callable(status) else ""

@@ -11,7 +11,7 @@ from typing import Iterable, Iterator, NamedTuple
 
 import torch
 
-from nudge.world.base import SDF
+from nudge.world.base import SDF, map_status
 from nudge.world.batched import Batch, RigidPose, columns_to_rows, select_min
 from nudge.world.primitives import (
     AnalyticSDF,
@@ -126,6 +126,12 @@ class Union(AnalyticSDF):
     def is_empty(self) -> bool:
         return all(s.is_empty for s in self.sdfs)
 
+    def map_status(self) -> str:
+        """Why a child has no usable map now ('' when every child has its map): a live map
+        inside a union (beside a known table, say) still makes a safety check fail closed
+        when it is gone (:func:`nudge.safety.map_status`)."""
+        return "; ".join(status for status in (map_status(s) for s in self.sdfs) if status)
+
     def _query(self, P: torch.Tensor, rows: bool) -> tuple[torch.Tensor, torch.Tensor]:
         plan = self._plan
         if self._dynamic:
@@ -183,6 +189,10 @@ class Transform(AnalyticSDF):
     @property
     def is_empty(self) -> bool:
         return self.sdf.is_empty
+
+    def map_status(self) -> str:
+        """The wrapped field's map status (:func:`nudge.safety.map_status`)."""
+        return map_status(self.sdf)
 
     def _query(self, P: torch.Tensor, rows: bool) -> tuple[torch.Tensor, torch.Tensor]:
         dist, G_local = query_columns(self.sdf, self._pose.to_local(P), False)
