@@ -68,11 +68,13 @@ def test_bench_help_lists_every_task_command_and_demo_each_demo():
     assert "sphere-manifold experiment" not in top and "LIBERO" in top
 
 
-def test_libero_method_keys_in_the_help_are_the_benchmarks():
-    from nudge.bench.libero.cli import METHOD_KEYS
-    from nudge.bench.libero.run import METHODS
+def test_libero_help_lists_every_registered_method_with_its_description():
+    """The help reads the registry (one entry adds a method; no second list to keep equal)."""
+    from nudge.bench.libero.methods import METHODS
 
-    assert tuple(METHODS) == METHOD_KEYS
+    out = re.sub(r"\s+", "", _in_fresh_python(["bench", "libero", "--help"])["out"])  # argparse wraps at hyphens
+    for m in METHODS.values():
+        assert re.sub(r"\s+", "", f"{m.name}: {m.description}") in out, m.name
 
 
 def test_the_help_says_which_init_states_are_test_ones():

@@ -22,14 +22,12 @@ from nudge.bench.kit.commands import Command, check_count, check_writable
 from nudge.bench.kit.ranges import parse_flag
 
 from .env import N_INITS, TASKS, TEST_INITS
+from .methods import METHODS  # the registry (torch-free): names and descriptions
 from .obstacles import CONDITIONS
 
-__all__ = ["COMMANDS", "DEMO", "METHOD_KEYS", "Bench", "Demos", "Train", "Check", "Fidelity", "Video", "TraceEpisode",
+__all__ = ["COMMANDS", "DEMO", "Bench", "Demos", "Train", "Check", "Fidelity", "Video", "TraceEpisode",
            "int_ranges"]
 
-# the method keys of nudge bench libero (methods.METHODS, the registry; a test keeps the two equal)
-METHOD_KEYS = ("unguided", "omniguide", "rail", "nudge", "nudge-cal", "nudge-verifier", "nudge-verifier-esdf",
-               "nudge-held")
 _TEST = f"{TEST_INITS[0]}-{TEST_INITS[-1]}"  # "0-9"
 _INITS_NOTE = (f"each task has init states 0..{N_INITS - 1}: {_TEST} are the test episodes, "
                f"{TEST_INITS[-1] + 1}-{N_INITS - 1} the demonstrations' and calibration's")
@@ -74,8 +72,8 @@ class Bench:
                        help=f"obstacle conditions, comma-separated: {', '.join(CONDITIONS)} "
                             f"(default {','.join(CONDITIONS)})")
         p.add_argument("--methods", default="default",
-                       help=f"comma-separated methods ({', '.join(METHOD_KEYS)}) run in every condition, or "
-                            f"'default' (each condition's own set)")
+                       help="comma-separated methods run in every condition, or 'default' (each condition's "
+                            "own set): " + "; ".join(f"{m.name}: {m.description}" for m in METHODS.values()))
         p.add_argument("--calib-rhos", default="0.5,0.7,0.85",
                        help="rho values tried on calibration episodes for nudge-cal (default 0.5,0.7,0.85)")
         p.add_argument("--verifier-margin", type=float, default=0.02,
@@ -107,13 +105,13 @@ class Bench:
 
     @staticmethod
     def run(args: argparse.Namespace) -> int:
-        int_ranges("--tasks", args.tasks, 0, len(TASKS) - 1, "the task indices")
-        int_ranges("--inits", args.inits, 0, N_INITS - 1, "the init states")
-        int_ranges("--calib-inits", args.calib_inits, 0, N_INITS - 1, "the init states")
-        check_writable("--out", args.out)
+        from .config import RunConfig
+
+        config = RunConfig.from_args(args)  # every value checked once (torch-free), then --out, then the run
+        check_writable("--out", config.out)
         from . import run as libero_run
 
-        return libero_run.run(args)  # RunConfig checks every value once, then LIBERO is required
+        return libero_run.run(args, config)
 
 
 class Demos:
@@ -274,7 +272,7 @@ class Video:
         p.add_argument("--init", type=int, default=0, help=f"init state 0..{N_INITS - 1} (default 0, a test episode)")
         p.add_argument("--condition", default="one", choices=CONDITIONS, help="obstacle condition (default one)")
         p.add_argument("--methods", default="unguided,omniguide,rail,nudge,nudge-verifier",
-                       help=f"comma-separated methods of {', '.join(METHOD_KEYS)} "
+                       help=f"comma-separated methods of {', '.join(METHODS)} "
                             f"(default unguided,omniguide,rail,nudge,nudge-verifier)")
         p.add_argument("--fps", type=int, default=7, help="GIF frames per second (default 7)")
         p.add_argument("--kappa", type=float, default=None, help="kappa (default: <out>/kappa.json)")
@@ -285,9 +283,9 @@ class Video:
     def run(args: argparse.Namespace) -> int:
         _tasks("--task", str(args.task))
         int_ranges("--init", str(args.init), 0, N_INITS - 1, "the init states")
-        bad = [m for m in args.methods.split(",") if m not in METHOD_KEYS]
+        bad = [m for m in args.methods.split(",") if m not in METHODS]
         if bad:
-            raise ValueError(f"--methods: unknown {', '.join(bad)}; valid: {', '.join(METHOD_KEYS)}")
+            raise ValueError(f"--methods: unknown {', '.join(bad)}; valid: {', '.join(METHODS)}")
         check_count("--fps", args.fps)
         check_count("--every", args.every)
         check_writable("--out", args.out)
@@ -309,7 +307,7 @@ class TraceEpisode:
         p.add_argument("--task", type=int, default=0, help=f"task index 0..{len(TASKS) - 1} (default 0)")
         p.add_argument("--init", type=int, default=0, help=f"init state 0..{N_INITS - 1} (default 0)")
         p.add_argument("--condition", default="one", choices=CONDITIONS, help="obstacle condition (default one)")
-        p.add_argument("--method", default="nudge", choices=METHOD_KEYS, help="the record's method (default nudge)")
+        p.add_argument("--method", default="nudge", choices=list(METHODS), help="the record's method (default nudge)")
         p.add_argument("--max-distance", type=float, default=0.03,
                        help="keep each replan's ESDF voxels within this distance in m (default 0.03)")
         p.add_argument("--out", type=Path, default=None,

@@ -33,11 +33,12 @@ QUICK = {"tasks": (0,), "inits": (0, 1), "conditions": ("one",), "methods": ("un
          "calib_inits": (10,), "calib_max_steps": 200}
 
 
-def parse_ints(text: str, flag: str) -> tuple[int, ...]:
+def parse_ints(text: str, flag: str, low: int | None = None, high: int | None = None,
+               what: str = "values") -> tuple[int, ...]:
     """``"0-3,7"`` -> ``(0, 1, 2, 3, 7)``; a one-line ``ValueError`` naming ``flag`` for text
-    that is not integers and ranges, and for a reversed range such as ``3-1``
-    (:func:`nudge.bench.kit.ranges.parse_flag`)."""
-    return tuple(parse_flag(flag, text))
+    that is not integers and ranges, a reversed range such as ``3-1``, or a value outside
+    ``low..high`` (:func:`nudge.bench.kit.ranges.parse_flag`)."""
+    return tuple(parse_flag(flag, text, low, high, what))
 
 
 def parse_floats(text: str, flag: str) -> tuple[float, ...]:
@@ -198,13 +199,16 @@ class RunConfig:
         """The config of parsed ``nudge bench libero`` arguments (:func:`~.run.add_arguments`);
         ``--quick`` replaces tasks, init states, conditions, methods and the calibration
         episodes by :data:`QUICK`. Raises a one-line ``ValueError`` naming a bad flag."""
+        from .env import N_INITS, TASKS
+
         methods = None if args.methods == "default" else tuple(m.strip() for m in str(args.methods).split(","))
         kw = dict(out=Path(args.out), policy=str(args.policy) if args.policy else None,
-                  tasks=parse_ints(args.tasks, "--tasks"), inits=parse_ints(args.inits, "--inits"),
+                  tasks=parse_ints(args.tasks, "--tasks", 0, len(TASKS) - 1, "the task indices"),
+                  inits=parse_ints(args.inits, "--inits", 0, N_INITS - 1, "the init states"),
                   conditions=tuple(c.strip() for c in str(args.conditions).split(",")), methods=methods,
                   rho=float(args.rho), calib_rhos=parse_floats(args.calib_rhos, "--calib-rhos"),
                   kappa=None if args.kappa is None else float(args.kappa), d_safe=float(args.d_safe),
-                  verifier_margin=float(args.verifier_margin), calib_inits=parse_ints(args.calib_inits, "--calib-inits"),
+                  verifier_margin=float(args.verifier_margin), calib_inits=parse_ints(args.calib_inits, "--calib-inits", 0, N_INITS - 1, "the init states"),
                   action_scale=parse_scale(args.action_scale), seed=int(args.seed), noise_seed=int(args.noise_seed),
                   max_steps=int(args.max_steps), exec_steps=int(args.exec_steps), workers=int(args.workers),
                   threads=int(args.threads), ray=getattr(args, "ray", None), quick=bool(args.quick))

@@ -145,8 +145,6 @@ class LiberoTask:
               obstacles: Sequence[obst.ObstacleSphere] | None = None) -> dict:
         """Start the episode of init state ``init_index`` with ``n_obstacles`` drawn from
         ``seed`` (or the given ``obstacles``); returns LIBERO's observation dict."""
-        import mujoco
-
         i = int(init_index)
         if not 0 <= i < len(self.init_states):
             raise ValueError(f"init_index must be 0..{len(self.init_states) - 1}, got {init_index}")

@@ -222,7 +222,7 @@ def write(out: Path, record: dict, figures: bool = True) -> None:
     (out / "libero.json").write_text(json.dumps(record, indent=1) + "\n")
     m = record["machine"]
     k = record.get("kappa")
-    md = (f"# LIBERO-Object: every method in closed loop\n\n"
+    md = ("# LIBERO-Object: every method in closed loop\n\n"
           + (f"**{QUICK_NOTE}.**\n\n" if record.get("quick") else "")
           + f"Command: `{record['command']}`  \n"
           f"Machine: {m['cpu']} ({m['logical_cores']} logical cores), {m['os']}, Python {m['python']}, "
@@ -284,12 +284,15 @@ def _result(args: argparse.Namespace, config: RunConfig, methods: list[str], sum
             "episodes": records}
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, config: RunConfig | None = None) -> int:
+    """``nudge bench libero``: calibrate what the methods need, run every cell's missing episodes,
+    write ``libero.json`` / ``libero.md``. ``config`` is ``RunConfig.from_args(args)`` when the
+    caller has built it already (the command does, before importing this module)."""
     from . import calibration, require_libero
     from .methods import get_method
     from .policy import pretrained_path
 
-    config = RunConfig.from_args(args)
+    config = RunConfig.from_args(args) if config is None else config
     require_libero()
     if config.policy is None and not pretrained_path().exists():
         raise FileNotFoundError(f"no shipped LIBERO policy at {pretrained_path()}; pass --policy "

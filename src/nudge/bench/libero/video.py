@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["EpisodeVideo", "record_episode", "write_gif", "strip_figure", "main"]
+__all__ = ["EpisodeVideo", "record_episode", "write_gif", "strip_figure", "run"]
 
 SIZE = 192
 
