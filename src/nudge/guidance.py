@@ -78,6 +78,15 @@ def w_to_rho(w: float, kappa: float) -> float:
     return w * k / (1.0 + w * k)
 
 
+def _finite_or(A_new: torch.Tensor, A: torch.Tensor) -> torch.Tensor:
+    """``A_new [..., H, d]`` where each chunk is finite, else that chunk's estimate ``A``: a
+    decode or gradient that overflowed (decoder constants at the edge of float32, say) leaves
+    its chunk as the policy made it instead of writing NaN. No host synchronisation; the
+    same tensor values wherever the step is finite."""
+    ok = torch.isfinite(A_new).flatten(-2).all(-1)
+    return torch.where(ok[..., None, None], A_new, A)
+
+
 @dataclass(frozen=True)
 class GuideInfo:
     """What one guide call did: a frozen record of what the step computed anyway.
@@ -302,7 +311,7 @@ class Guide:
             s_total = s if s_total is None else s_total + s
         if self.clip is not None:
             A_i = A_i.clamp(self.clip[0], self.clip[1])
-        return value, grad_A, A_i, state, s_total
+        return value, grad_A, _finite_or(A_i, A), state, s_total
 
     def step_direction(self, grad_A: torch.Tensor) -> torch.Tensor:
         """The direction a guided step moves against: ``A0_tilde = A0_hat - w_k d``.
@@ -325,7 +334,7 @@ class Guide:
         A0_tilde = A - w * self.step_direction(grad_A)
         if self.clip is not None:
             A0_tilde = A0_tilde.clamp(self.clip[0], self.clip[1])
-        return value, grad_A, A0_tilde, dec.next_state(ctx)
+        return value, grad_A, _finite_or(A0_tilde, A), dec.next_state(ctx)
 
     def gradient(self, A0_hat: torch.Tensor, q_t: torch.Tensor, state: Any = None
                  ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -128,6 +128,15 @@ def _pose(R: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
     return torch.cat([T, bottom], dim=-2)
 
 
+def _far_clamped(rot: torch.Tensor) -> torch.Tensor:
+    """Rotation parameters clamped to ``+-FAR`` (1e18 in float32): the norms the rotation maps
+    square stay finite, so a far waypoint decodes to finite joints instead of NaN (the IK
+    clamps far positions the same way). Identity for every value within ``FAR``; beyond it
+    the rotation is meaningless anyway (a rotation vector of 1e20 rad)."""
+    far = FAR[rot.dtype]
+    return rot.clamp(-far, far)
+
+
 class EEFPose(_EEFDecoder):
     """Absolute EEF targets ``a_i = (p, rotation)`` in the base frame.
 
@@ -140,7 +149,7 @@ class EEFPose(_EEFDecoder):
     """
 
     def _decode(self, a: torch.Tensor, q_t: torch.Tensor, state=None):
-        rot = a[..., 3:]
+        rot = _far_clamped(a[..., 3:])
         ik = self._solve(_pose(rotations.to_matrix_unchecked(self.rotation, rot), a[..., :3]), q_t, state)
         return ik.q, EEFContext(ik, ik.q, rot, None, None, None)
 
@@ -169,7 +178,7 @@ class EEFDelta(_EEFDecoder):
 
     def _decode(self, a: torch.Tensor, q_t: torch.Tensor, state=None):
         T_t = self.robot.ee_pose_unchecked(q_t)  # [..., 4, 4]
-        rot = a[..., 3:]
+        rot = _far_clamped(a[..., 3:])
         dR = rotations.to_matrix_unchecked(self.rotation, rot)  # [..., H, 3, 3]
         R_t, p_t = T_t[..., :3, :3].unsqueeze(-3), T_t[..., :3, 3].unsqueeze(-2)
         if self.frame == "base":
