@@ -44,6 +44,8 @@ def _in_fresh_python(argv: list[str]) -> dict:
     (["--bogus"], 2), (["bench", "sphere", "--bogus"], 2), (["demo", "--bogus"], 2), (["demo", "--episodes", "0"], 2),
     (["bench", "libero", "--inits", "3-1"], 2), (["view", "--help"], 0), (["view", "/nonexistent/t.npz"], 2),
     (["bench", "libero-trace", "--method", "omniguide", "--condition", "moving"], 2),
+    (["spherize", "--help"], 0), (["spherize", "--bogus"], 2), (["serve-esdf", "--help"], 0), (["robots", "--help"], 0),
+    (["bench", "libero", "--workers", "0"], 2),
 ])
 def test_help_and_argument_errors_never_import_torch(argv, rc):
     res = _in_fresh_python(argv)

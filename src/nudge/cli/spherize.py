@@ -24,14 +24,15 @@ import argparse
 import shlex
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
-import numpy as np
-import trimesh
+from nudge.robot.fit_config import FitConfig
 
-from nudge.robot.spheres import CollisionSphere, save_spheres
-from nudge.robot.spherize import (FitConfig, SphereFitReport, fit_spheres, load_mesh, prepare_mesh,
-                                  summarize_reports)
+if TYPE_CHECKING:  # imported where used: `nudge spherize --help` and argument errors import neither torch nor trimesh
+    import numpy as np
+    import trimesh
+
+    from nudge.robot.spherize import SphereFitReport
 
 __all__ = [
     "DESCRIPTION", "add_arguments", "run", "main", "parse_transform", "read_mesh", "resolve_mesh_path",
@@ -45,6 +46,9 @@ DESCRIPTION = ("Fit collision spheres to one mesh (MESH) or to every link's coll
 def parse_transform(values: Sequence[float] | None) -> np.ndarray | None:
     """``T_link_mesh`` [4, 4] from 6 numbers (x y z roll pitch yaw, URDF convention:
     R = Rz(yaw) Ry(pitch) Rx(roll); metres, radians) or 16 numbers (row-major 4x4)."""
+    import numpy as np
+    import trimesh
+
     if values is None:
         return None
     v = [float(x) for x in values]
@@ -63,6 +67,10 @@ def parse_transform(values: Sequence[float] | None) -> np.ndarray | None:
 def read_mesh(path: str | Path, transform: np.ndarray | None = None) -> trimesh.Trimesh:
     """:func:`~nudge.robot.spherize.load_mesh`, with a file trimesh cannot read (``README.md``)
     a one-line ``ValueError`` naming the file and the formats it reads, not a traceback."""
+    import trimesh
+
+    from nudge.robot.spherize import load_mesh
+
     try:
         return load_mesh(path, transform)
     except (FileNotFoundError, ValueError):
@@ -100,7 +108,11 @@ def urdf_collision_meshes(urdf: str | Path, links: Sequence[str] | None = None) 
         links: link names to return (error if one is missing or has no collision
             geometry); ``None`` means every link that has collision geometry.
     """
+    import numpy as np
+    import trimesh
     import yourdfpy
+
+    from nudge.robot.spherize import prepare_mesh
 
     urdf = Path(urdf)
     if not urdf.is_file():
@@ -138,6 +150,8 @@ def urdf_collision_meshes(urdf: str | Path, links: Sequence[str] | None = None) 
 
 def format_reports(reports: Sequence[SphereFitReport], total: bool = True) -> str:
     """A small fixed-width table of fit reports (lengths in mm)."""
+    from nudge.robot.spherize import summarize_reports
+
     rows = list(reports) + ([summarize_reports(reports)] if total and len(reports) > 1 else [])
     tol_mm = rows[0].coverage_tol * 1e3 if rows else 0.0
     w = max([20] + [len(r.link) for r in rows])
@@ -183,6 +197,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``spherize`` with parsed ``args``; returns the exit code."""
+    from nudge.robot.spheres import CollisionSphere, save_spheres
+    from nudge.robot.spherize import fit_spheres
+
     from tqdm import tqdm
 
     if (args.mesh is None) == (args.urdf is None):

@@ -54,7 +54,7 @@ def parse_floats(text: str, flag: str) -> tuple[float, ...]:
 
 def parse_scale(text: str) -> tuple[float, ...]:
     """``--action-scale``: ``"fitted"``, ``"nominal"`` or six positive numbers (m x3, rad x3)."""
-    from .policy import FITTED_SCALE, NOMINAL_SCALE
+    from .env import FITTED_SCALE, NOMINAL_SCALE
 
     if text == "nominal":
         return tuple(NOMINAL_SCALE)
@@ -70,7 +70,7 @@ def parse_scale(text: str) -> tuple[float, ...]:
 
 
 def _fitted() -> tuple[float, ...]:
-    from .policy import FITTED_SCALE
+    from .env import FITTED_SCALE
 
     return tuple(FITTED_SCALE)
 

@@ -51,6 +51,12 @@ N_INITS = 50
 TEST_INITS = tuple(range(10))
 CONTROL_HZ = 20
 ACTION_DIM = 7
+# LIBERO's OSC action scale: metres / radians per unit action and control step, as configured
+NOMINAL_SCALE = (0.05, 0.05, 0.05, 0.5, 0.5, 0.5)
+# What the OSC controller actually does per unit action and control step: the per-axis gain
+# fit of :mod:`nudge.bench.libero.fidelity` (position k = 9.8 / 12.0 / 11.4 mm, rotation
+# 0.106 / 0.081 / 0.097 rad; contact-free steps of random and expert rollouts, docs/libero.md)
+FITTED_SCALE = (0.00978, 0.01196, 0.01138, 0.1062, 0.0806, 0.0971)
 
 
 def task_index(task: str | int) -> int:

@@ -47,6 +47,7 @@ from nudge.samplers import flow_sample
 
 from ..kit.checkpoint import load_checkpoint, save_checkpoint
 from ..kit.denoiser import ChunkDenoiser
+from .env import FITTED_SCALE, NOMINAL_SCALE  # the task's action scales (torch-free)
 
 __all__ = ["LiberoPolicy", "state_vector", "STATE_DIM", "HORIZON", "ACTION_DIM", "NUM_STEPS", "NOMINAL_SCALE", "FITTED_SCALE",
            "PRETRAINED", "pretrained_path", "load_pretrained"]
@@ -56,11 +57,6 @@ ACTION_DIM = 7
 NUM_STEPS = 10
 N_TASKS = 10
 STATE_DIM = 3 + 6 + 2 + 3 + 3 + N_TASKS
-NOMINAL_SCALE = (0.05, 0.05, 0.05, 0.5, 0.5, 0.5)
-# What the OSC controller actually does per unit action and control step: the per-axis gain
-# fit of :mod:`nudge.bench.libero.fidelity` (position k = 9.8 / 12.0 / 11.4 mm, rotation
-# 0.106 / 0.081 / 0.097 rad; contact-free steps of random and expert rollouts, docs/libero.md)
-FITTED_SCALE = (0.00978, 0.01196, 0.01138, 0.1062, 0.0806, 0.0971)
 PRETRAINED = "libero_policy.safetensors"
 MIN_ACTION_RANGE = 0.05  # a min-max range below this (a nearly constant dim) is widened to it
 T_EMBED = 1000.0  # flow time t in [0, 1] -> the denoiser's sinusoidal embedding input
