@@ -37,7 +37,7 @@ def test_the_committed_libero_trace_is_an_episode_of_the_committed_run():
 
 @pytest.fixture(scope="module")
 def server():
-    viser = pytest.importorskip("viser", reason="the viewer needs the viz extra: pip install 'nudge-robotics[viz]'")
+    viser = pytest.importorskip("viser", reason="the viewer needs the viz extra: pip install -e '.[viz]'")
     from nudge.viz.browser import free_port
 
     s = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 
-pytest.importorskip("viser", reason="the viewer needs the viz extra: pip install 'nudge-robotics[viz]'")
+pytest.importorskip("viser", reason="the viewer needs the viz extra: pip install -e '.[viz]'")
 pytest.importorskip("pybullet", reason="the sphere demo's episodes need pybullet (the benchmarks extra)")
 from nudge.viz.browser import Browser, chromium, free_port, hue_pixels, settled  # noqa: E402
 

@@ -1,7 +1,7 @@
 """NUDGE inside LeRobot policies, attached and detached without forking them.
 
-Install with the extra ``nudge-robotics[lerobot]`` (LeRobot 0.4.x, Python 3.10-3.11) or
-``nudge-robotics[lerobot07]`` (LeRobot 0.7.x, Python >= 3.12); the same hooks serve both.
+Install with the extra ``lerobot`` (``pip install -e ".[lerobot]"`` from a checkout) (LeRobot 0.4.x, Python 3.10-3.11) or
+the extra ``lerobot07`` (LeRobot 0.7.x, Python >= 3.12); the same hooks serve both.
 Two hooks, both on the policy *instance* (the classes are never modified):
 
 - **DiffusionPolicy** (DDIM or DDPM): ``policy.diffusion.noise_scheduler`` is wrapped in

@@ -51,7 +51,7 @@ def require_viser():
     try:
         import viser
     except ImportError:
-        raise ImportError("the viewer needs viser: pip install 'nudge-robotics[viz]'") from None
+        raise ImportError("the viewer needs viser: pip install -e '.[viz]'") from None
     return viser
 
 

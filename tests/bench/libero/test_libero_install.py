@@ -15,7 +15,7 @@ def test_missing_extra_is_one_line(monkeypatch):
     with pytest.raises(ImportError) as e:
         LiberoTask(0)
     msg = str(e.value)
-    assert "\n" not in msg and INSTALL_HINT in msg and "nudge-robotics[libero]" in msg
+    assert "\n" not in msg and INSTALL_HINT in msg and ".[libero]" in msg
 
 
 def test_unknown_task_lists_the_valid_ones():
@@ -39,4 +39,4 @@ def test_the_commands_say_what_to_install(monkeypatch, capsys, argv, tmp_path):
         main(argv + ["--out", str(tmp_path)])
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert "nudge-robotics[libero]" in err[-1] and err[-1].startswith(f"nudge {argv[0]}")
+    assert ".[libero]" in err[-1] and err[-1].startswith(f"nudge {argv[0]}")

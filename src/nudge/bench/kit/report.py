@@ -76,4 +76,4 @@ def require_safetensors() -> None:
     try:
         import safetensors.torch  # noqa: F401
     except ImportError as e:  # pragma: no cover - exercised only without the extra
-        raise ImportError('policy checkpoints need safetensors: pip install "nudge-robotics[benchmarks]"') from e
+        raise ImportError('policy checkpoints need safetensors: pip install -e ".[benchmarks]"') from e

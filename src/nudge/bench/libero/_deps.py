@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import os
 
-INSTALL_HINT = "pip install nudge-robotics[libero]"
+INSTALL_HINT = 'pip install -e ".[libero]" (from a checkout)'
 ROBOSUITE_LOGGER = "robosuite_logs"
 #: the starts of robosuite's import-time messages about a private macro file (dropped)
 QUIET_ROBOSUITE = ("No private macro file found", "It is recommended to use a private macro file",
@@ -51,13 +51,3 @@ def require_libero():
     from libero.libero.envs import OffScreenRenderEnv
 
     return benchmark, get_libero_path, OffScreenRenderEnv
-
-
-def require_mujoco():
-    """Import MuJoCo alone (for the model-level helpers); same one-line error."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    try:
-        import mujoco
-    except ImportError:  # pragma: no cover
-        raise ImportError(f"nudge.bench.libero needs MuJoCo: {INSTALL_HINT}") from None
-    return mujoco

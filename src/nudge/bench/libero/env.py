@@ -23,7 +23,9 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 import os
 import time
 from typing import Sequence
@@ -110,7 +112,8 @@ class LiberoTask:
         self.index = task_index(task)
         self.name = TASKS[self.index]
         t0 = time.perf_counter()
-        suite = benchmark.get_benchmark(SUITE)(task_order_index=0)
+        with contextlib.redirect_stdout(io.StringIO()):  # LIBERO prints "[info] Applying task order index 0 ..."
+            suite = benchmark.get_benchmark(SUITE)(task_order_index=0)
         info = suite.get_task(self.index)
         if info.name != self.name:
             raise RuntimeError(f"LIBERO-Object task {self.index} is {info.name!r}, expected {self.name!r}")

@@ -7,7 +7,7 @@ headless Bullet instance and asks Bullet's own closest-point query for the signe
 distance between every robot link and a box. The fingers are held open at
 ``finger_width`` each.
 
-Install with ``pip install "nudge-robotics[benchmarks]"`` (pybullet).
+Install with ``pip install -e ".[benchmarks]"`` (pybullet).
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ def _pybullet():
         import pybullet_data
         from pybullet_utils import bullet_client
     except ImportError as e:  # pragma: no cover - exercised only without the extra
-        raise ImportError('the contact checker needs pybullet: pip install "nudge-robotics[benchmarks]"') from e
+        raise ImportError('the contact checker needs pybullet: pip install -e ".[benchmarks]"') from e
     return pybullet, pybullet_data, bullet_client
 
 

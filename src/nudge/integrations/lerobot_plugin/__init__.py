@@ -10,7 +10,7 @@ guide from the configuration (robot, sphere set, world, weight, schedule, decode
 attaches it with :func:`nudge.integrations.lerobot.attach`. Nothing else changes: the
 observation and action pipelines are the base policy's own.
 
-Installed with ``pip install nudge-robotics[lerobot07] ./plugins/lerobot_policy_nudge``
+Installed with ``pip install -e ".[lerobot07]" ./plugins/lerobot_policy_nudge``
 (the small ``lerobot_policy_nudge`` distribution that LeRobot discovers), or without it by
 naming this package on the command line: ``--policy.discover_packages_path=
 nudge.integrations.lerobot_plugin``. Then::
@@ -29,7 +29,7 @@ Every field is documented on :class:`~nudge.integrations.lerobot_plugin.configur
 import lerobot as _lerobot
 
 if tuple(int(p) for p in _lerobot.__version__.split(".")[:2] if p.isdigit()) < (0, 7):
-    raise ImportError(f"the nudge policy type needs LeRobot 0.7 (pip install nudge-robotics[lerobot07], Python "
+    raise ImportError(f"the nudge policy type needs LeRobot 0.7 (pip install -e '.[lerobot07]', Python "
                       f">= 3.12); this is LeRobot {_lerobot.__version__}: with it, use "
                       f"nudge.integrations.lerobot.attach from Python")
 

@@ -51,5 +51,5 @@ def require_zmq():
     try:
         import zmq
     except ImportError as exc:  # pragma: no cover - dependency missing
-        raise ImportError("the ESDF service needs pyzmq: pip install 'nudge-robotics[service]'") from exc
+        raise ImportError("the ESDF service needs pyzmq: pip install -e '.[service]'") from exc
     return zmq
