@@ -52,6 +52,22 @@ def test_non_finite_joints_are_never_safe_whoever_checks(robot):
     assert not world.check(_still(2), q_t).step_ok[0].any()
 
 
+def test_the_checker_is_never_asked_about_non_finite_joints(robot):
+    def finite_only(p, q0):  # a checker that assumes finite input (an FK or an SDF query would)
+        assert torch.isfinite(p).all() and torch.isfinite(q0).all(), "the checker was given non-finite joints"
+        return torch.ones(p.shape[:2], dtype=torch.bool)
+
+    check = SafetyCheck(robot, checker=finite_only)
+    q = _still(3)
+    q[1, 5, 2] = float("nan")
+    q_t = Q0.expand(3, 7).clone()
+    q_t[2, 0] = float("inf")
+    got = check.check(q, q_t)
+    assert got.step_ok[0].all() and got.step_ok[1, :5].all() and got.step_ok[1, 6:].all()
+    assert not got.step_ok[1, 5] and not got.step_ok[2].any()
+    assert got.safe.tolist() == [True, False, False] and got.reason == "rows [1, 2]: non-finite joints"
+
+
 def test_a_world_without_a_map_refuses_everything(robot):
     gone = SafetyCheck(robot, EmptyWorld("server down"), margin=0.01)
     got = gone.check(_still(2), Q0.expand(2, 7))

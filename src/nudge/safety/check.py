@@ -122,7 +122,10 @@ class SafetyCheck:
         if status:
             return Checked(torch.zeros(B, H, dtype=torch.bool, device=q_path.device), f"no map: {status}")
         if self.checker is not None:
-            ok = self._ask_checker(q_path, q_t)
+            # non-finite steps are refused below, so the checker gets finite input: q_t in their
+            # place (zeros for a row whose q_t is non-finite)
+            q_now = torch.where(finite_now[:, None], q_t, 0.0)
+            ok = self._ask_checker(torch.where(finite[..., None], q_path, q_now[:, None]), q_now)
         else:
             ok = self._clearance_ok(torch.where(finite[..., None], q_path, 0.0),
                                     torch.where(finite_now[:, None], q_t, 0.0), per_step)
