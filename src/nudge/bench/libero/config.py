@@ -195,7 +195,7 @@ class RunConfig:
     # ---------------------------------------------------------------- the command line
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "RunConfig":
-        """The config of parsed ``nudge bench libero`` arguments (:func:`~.run.add_arguments`);
+        """The config of parsed ``nudge bench libero`` arguments (:meth:`.cli.Bench.add_arguments`);
         ``--quick`` replaces tasks, init states, conditions, methods and the calibration
         episodes by :data:`QUICK`. Raises a one-line ``ValueError`` naming a bad flag."""
         methods = None if args.methods == "default" else tuple(m.strip() for m in str(args.methods).split(","))

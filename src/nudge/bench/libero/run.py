@@ -215,7 +215,7 @@ def _command(args: argparse.Namespace) -> str:
 def write(out: Path, record: dict, figures: bool = True) -> None:
     """``<out>/libero.json`` (everything), ``<out>/libero.md`` (the tables, the paper's
     beside ours, latency, the filters' statistics) and, with ``figures``, the per-task
-    bar charts (:mod:`.report`)."""
+    bar charts (:mod:`.results`)."""
     from . import results as report
 
     out.mkdir(parents=True, exist_ok=True)
