@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+from nudge.bench.kit.commands import MAX_SEED, check_seed
 from nudge.cli import main
 
 pytest.importorskip("pybullet")
@@ -49,3 +50,24 @@ def test_demo_prints_a_table_and_writes_figures(tmp_path, capsys):
     assert "| Vanilla |" in out and "| NUDGE rho=0.3 |" in out
     assert (tmp_path / "demo_paths.png").stat().st_size > 10_000
     assert (tmp_path / "demo_denoising.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("command", ["sphere", "sphere-demos", "sphere-train"])
+@pytest.mark.parametrize("seed", ["100000000000000000000", str(2**63), "-1"])
+def test_a_seed_out_of_range_is_an_error_naming_the_flag(command, seed, tmp_path, capsys):
+    out = tmp_path / ("o" if command == "sphere" else "o.npz")
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", command, "--seed", seed, "--out", str(out)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "Overflow" not in err
+    assert err.strip().splitlines()[-1].endswith(f"error: --seed must be an integer in 0..{MAX_SEED} (2**63 - 1), got {seed}")
+    assert not out.exists()  # refused before anything was written
+
+
+def test_check_seed_takes_exactly_0_to_2_63_minus_1():
+    for ok in (0, 1, MAX_SEED):
+        check_seed("--seed", ok)
+    for bad in (-1, MAX_SEED + 1, True, 1.0, "3"):
+        with pytest.raises(ValueError, match="--noise-seed must be an integer in 0.."):
+            check_seed("--noise-seed", bad)

@@ -10,18 +10,23 @@ in one (``"nudge.bench.sphere.cli:Bench"``, a class with those two static method
 torch-free ``cli.py`` can hold all of a task's argument definitions. ``run`` raises
 ``ValueError`` / ``FileNotFoundError`` with a one-line message for bad arguments, printed
 under the command's usage; the checks below raise such messages, naming the flag.
+:func:`command_line` writes the command that reproduces a run, for its record.
 """
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import math
 import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
-__all__ = ["Command", "check_count", "check_fraction", "check_writable"]
+__all__ = ["Command", "check_count", "check_fraction", "check_seed", "check_writable", "command_line", "MAX_SEED"]
+
+MAX_SEED = 2**63 - 1  # the largest seed every generator takes (torch.manual_seed, numpy, random)
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,13 @@ def _number(v) -> str:
     return str(int(v)) if float(v).is_integer() else f"{v:g}"
 
 
+def check_seed(flag: str, value: int) -> None:
+    """Raise ``ValueError`` naming ``flag`` unless ``value`` is an int in ``0..MAX_SEED``
+    (``--seed 10**20`` is an overflow inside torch otherwise, one that names no flag)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SEED:
+        raise ValueError(f"{flag} must be an integer in 0..{MAX_SEED} (2**63 - 1), got {value!r}")
+
+
 def check_fraction(flag: str, value: float) -> None:
     """Raise ``ValueError`` naming ``flag`` unless ``0 <= value <= 1``."""
     if not (math.isfinite(value) and 0.0 <= value <= 1.0):
@@ -95,3 +107,23 @@ def check_writable(flag: str, path, folder: bool = True) -> Path:
     except OSError as exc:
         raise ValueError(f"{flag} {path}: cannot write to {where} ({exc.strerror or exc})") from None
     return path
+
+
+def command_line(args: argparse.Namespace, add_arguments: Callable[[argparse.ArgumentParser], None],
+                 prog: str) -> str:
+    """The command line that reproduces a run: ``prog`` and every option of ``args`` that
+    differs from its default under ``add_arguments`` (the command's own definitions), in
+    ``args``' order; a switch that is on is written as its flag alone.
+
+    ``command_line(args, Bench.add_arguments, "nudge bench sphere")`` ->
+    ``"nudge bench sphere --episodes 20 --quick"``.
+    """
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    default = vars(p.parse_args([]))
+    parts = [prog]
+    for k, v in vars(args).items():
+        if k in default and v != default[k]:
+            flag = "--" + k.replace("_", "-")
+            parts.append(flag if v is True else f"{flag} {v}")
+    return " ".join(parts)

@@ -39,8 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..kit.commands import command_line
 from ..kit.executor import Executor, Progress, jsonl_counter
 from ..kit.report import machine_info, markdown_table
+from .cli import Bench
 from .config import RunConfig
 from .methods import METHODS, settings
 
@@ -198,20 +200,6 @@ def tables(summary: dict) -> str:
             + markdown_table(fmt(summary["per_task"]), cols, floats="{:.1f}"))
 
 
-def _command(args: argparse.Namespace) -> str:
-    from .cli import Bench
-
-    p = argparse.ArgumentParser()
-    Bench.add_arguments(p)
-    default = p.parse_args([])
-    parts = ["nudge bench libero"]
-    for k, v in vars(args).items():
-        if k in vars(default) and v != getattr(default, k):
-            flag = "--" + k.replace("_", "-")
-            parts.append(flag if v is True else f"{flag} {v}")
-    return " ".join(parts)
-
-
 def write(out: Path, record: dict, figures: bool = True) -> None:
     """``<out>/libero.json`` (everything), ``<out>/libero.md`` (the tables, the paper's
     beside ours, latency, the filters' statistics) and, with ``figures``, the per-task
@@ -273,7 +261,8 @@ def _result(args: argparse.Namespace, config: RunConfig, methods: list[str], sum
 
     pol_path = config.policy or str(pretrained_path())
     info = LiberoPolicy.load(pol_path).info
-    return {"command": _command(args), "machine": machine_info(), "quick": config.quick,
+    return {"command": command_line(args, Bench.add_arguments, "nudge bench libero"), "machine": machine_info(),
+            "quick": config.quick,
             "policy": f"{Path(pol_path).name} ({info.get('num_demos', '?')} demos, {info.get('steps_done', '?')} steps)",
             "seed": config.seed, "noise_seed": config.noise_seed, "max_steps": config.max_steps,
             "exec_steps": config.exec_steps, "rho": config.rho, "rho_cal": config.rho_cal,

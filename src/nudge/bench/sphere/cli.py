@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from nudge.bench.kit.commands import Command, check_count, check_fraction, check_writable
+from nudge.bench.kit.commands import Command, check_count, check_fraction, check_seed, check_writable
 
 __all__ = ["COMMANDS", "DEMO", "Bench", "Demos", "Train", "SPHERE_ROBOTS", "MAX_EPISODES"]
 
@@ -62,6 +62,7 @@ class Bench:
         check_count("--episodes", args.episodes, maximum=MAX_EPISODES)
         check_count("--calibration", args.calibration, maximum=MAX_EPISODES)
         check_count("--threads", args.threads)
+        check_seed("--seed", args.seed)
         if args.quick and (args.episodes != 200 or args.calibration != 200):
             raise ValueError("--quick runs 8 test and 8 calibration episodes; give either --quick or "
                              "--episodes/--calibration")
@@ -96,6 +97,7 @@ class Demos:
     def run(args: argparse.Namespace) -> int:
         _check_robot(args)
         check_count("--n", args.n, maximum=10_000_000)
+        check_seed("--seed", args.seed)
         check_writable("--out", args.out, folder=False)
         import nudge
         from .demos import generate_demos
@@ -136,6 +138,7 @@ class Train:
             check_count("--" + name.replace("_", "-"), getattr(args, name))
         check_count("--state-noise", args.state_noise, minimum=0)
         check_fraction("--noise-frac", args.noise_frac)
+        check_seed("--seed", args.seed)
         check_writable("--out", args.out, folder=False)
         import nudge
         from .demos import Demos as DemoSet

@@ -43,8 +43,10 @@ import torch
 
 import nudge
 
+from ..kit.commands import command_line
 from ..kit.report import machine_info, markdown_table
 from .box_per_row import BoxPerRow
+from .cli import Bench
 from .contact import BoxContactChecker
 from .methods import Nudge, NudgeVerified, OmniGuideStyle, PostProjected, RailStyle, Vanilla
 from .policy import SpherePolicy, load_pretrained
@@ -311,21 +313,6 @@ QUICK_NOTE = ("quick mode: 8 episodes, a smoke test of the pipeline, not a resul
               "(the benchmark is `nudge bench sphere`, 200 episodes)")
 
 
-def _command(args: argparse.Namespace) -> str:
-    """The command line that reproduces this run (every option that is not the default)."""
-    from .cli import Bench
-
-    p = argparse.ArgumentParser()
-    Bench.add_arguments(p)
-    default = p.parse_args([])
-    parts = ["nudge bench sphere"]
-    for k, v in vars(args).items():
-        if k in vars(default) and v != getattr(default, k):
-            flag = "--" + k.replace("_", "-")
-            parts.append(flag if v is True else f"{flag} {v}")
-    return " ".join(parts)
-
-
 def run(args: argparse.Namespace) -> int:
     """``nudge bench sphere`` with arguments checked by :meth:`.cli.Bench.check_arguments`."""
     torch.set_num_threads(args.threads)
@@ -340,7 +327,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     record = run_benchmark(policy, n, nc, seed=args.seed, sweep=() if args.quick else SWEEP)
     record["total_time_s"] = round(time.perf_counter() - t0, 1)
-    command = _command(args)
+    command = command_line(args, Bench.add_arguments, "nudge bench sphere")
     write(record, args.out, command, policy, figures=not args.no_figures)
     if args.quick:
         print(f"{QUICK_NOTE}:")
