@@ -13,7 +13,8 @@ import pytest
 
 from nudge.bench.kit.executor import Executor, Progress
 from nudge.bench.libero.config import RunConfig
-from nudge.bench.libero.methods import METHODS, Method, default_methods, get_method, register, settings
+from nudge.bench.libero.methods import (METHODS, Method, SameAs, default_methods, get_method, register, same_as,
+                                        settings)
 
 TIMING_FIELDS = ("seconds", "plan_ms", "timing_ms")
 
@@ -72,10 +73,24 @@ def test_the_registry_checks_what_it_is_given():
     for bad, match in ((dataclasses.replace(toy, name="nudge"), "already registered"),
                        (dataclasses.replace(toy, conditions=("two",)), "unknown conditions"),
                        (dataclasses.replace(toy, settings=("margin",)), "not RunConfig fields"),
-                       (dataclasses.replace(toy, name="a,b"), "without commas")):
+                       (dataclasses.replace(toy, name="a,b"), "without commas"),
+                       (dataclasses.replace(toy, same_as=SameAs("magic", "rho", "rho_cal", "x")), "not another"),
+                       (dataclasses.replace(toy, same_as=SameAs("toy", "rho", "rho_cal", "x")), "not another"),
+                       (dataclasses.replace(toy, same_as=SameAs("nudge", "rho", "margin", "x")), "same_as fields"),
+                       (dataclasses.replace(toy, same_as=("nudge", "rho_cal")), "must be a SameAs")):
         with pytest.raises(ValueError, match=match):
             register(bad)
     assert "toy" not in METHODS
+
+
+def test_a_method_whose_planner_is_another_s_reuses_its_episodes():
+    """nudge-cal at a calibrated rho equal to --rho is nudge: the run reuses nudge's episodes
+    (Method.same_as), and no other method stands for another."""
+    assert get_method("nudge-cal").same_as == SameAs("nudge", "rho_cal", "rho", "calibrated: the same rho")
+    assert same_as("nudge-cal", RunConfig(rho=0.85, rho_cal=0.85)) == "nudge"
+    assert same_as("nudge-cal", RunConfig(rho=0.85, rho_cal=0.7)) is None
+    assert same_as("nudge-cal", RunConfig()) is None  # not calibrated yet
+    assert [m for m in METHODS if same_as(m, RunConfig(rho_cal=0.85)) is not None] == ["nudge-cal"]
 
 
 def test_resume_reuses_only_records_with_the_same_settings():

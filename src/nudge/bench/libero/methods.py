@@ -13,6 +13,9 @@ Everything the benchmark does with methods reads this table:
 * whether the run needs ``kappa`` (a method whose settings include ``"kappa"``) or the rho
   calibration (``"rho_cal"``), see :mod:`.calibration`;
 * the planner of a cell (:func:`make_planner`);
+* which method's episodes stand for another's when their planners coincide under the
+  run's config (:attr:`Method.same_as`, :func:`same_as`: ``nudge-cal`` at a calibrated rho
+  equal to ``--rho`` is ``nudge``);
 * the order of the tables (the table's order).
 
 **Adding a method** is one :func:`register` call (docs/libero.md, "Adding a method")::
@@ -38,12 +41,30 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-__all__ = ["Method", "METHODS", "GLOBAL_SETTINGS", "register", "get_method", "default_methods", "make_planner",
-           "settings"]
+__all__ = ["Method", "SameAs", "METHODS", "GLOBAL_SETTINGS", "register", "get_method", "default_methods",
+           "make_planner", "same_as", "settings"]
 
 #: the RunConfig fields every record depends on, whatever its method
 GLOBAL_SETTINGS = ("policy", "max_steps", "exec_steps", "noise_seed", "episode_seed", "action_scale")
 _ROUNDED = ("kappa", "rho", "rho_cal", "d_safe", "verifier_margin")
+
+
+@dataclass(frozen=True)
+class SameAs:
+    """When ``config.<field> == config.<equals>``, a method's planner is ``method``'s: its
+    episodes are not run again but are ``method``'s, relabelled (``"<name> (<note>)"``).
+
+    Attributes:
+        method: the registered method whose episodes stand for this one's (``"nudge"``).
+        field: this method's :class:`~.config.RunConfig` field (``"rho_cal"``).
+        equals: the field of ``method`` it is compared with (``"rho"``).
+        note: what the relabelled records say (``"calibrated: the same rho"``).
+    """
+
+    method: str
+    field: str
+    equals: str
+    note: str
 
 
 @dataclass(frozen=True)
@@ -60,6 +81,7 @@ class Method:
         factory: ``factory(config, policy, robot) -> Planner``: the planner from the run's
             :class:`~.config.RunConfig`, the :class:`~.policy.LiberoPolicy` and the task's
             robot (``task.robot``).
+        same_as: a :class:`SameAs`, or None (default): the method always runs its own episodes.
     """
 
     name: str
@@ -67,6 +89,7 @@ class Method:
     conditions: tuple[str, ...]
     settings: tuple[str, ...]
     factory: Callable
+    same_as: SameAs | None = None
 
     @property
     def needs_kappa(self) -> bool:
@@ -135,7 +158,8 @@ METHODS: dict[str, Method] = {m.name: m for m in (
            ("one", "three"), ("verifier_margin",), _rail),
     Method("nudge", "NUDGE at --rho (default 0.85, the paper's)", _ALL, _GUIDED, _nudge),
     Method("nudge-cal", "NUDGE at the rho chosen on calibration episodes (--calib-rhos)", ("one", "three"),
-           ("rho_cal", "kappa", "d_safe"), _nudge_cal),
+           ("rho_cal", "kappa", "d_safe"), _nudge_cal,
+           same_as=SameAs("nudge", "rho_cal", "rho", "calibrated: the same rho")),
     Method("nudge-verifier", "NUDGE at --rho, then the RAIL-style check on the ground truth", ("one", "three", "moving"),
            _GUIDED + ("verifier_margin",), _verified("truth")),
     Method("nudge-verifier-esdf", "NUDGE at --rho, then the RAIL-style check on the replan's ESDF", ("one",),
@@ -168,6 +192,16 @@ def register(method: Method, *, replace: bool = False) -> Method:
     if bad:
         raise ValueError(f"method {method.name!r}: settings {bad} are not RunConfig fields; valid: "
                          f"{', '.join(sorted(known))}")
+    if method.same_as is not None:
+        same = method.same_as
+        if not isinstance(same, SameAs):
+            raise ValueError(f"method {method.name!r}: same_as must be a SameAs or None, got {type(same).__name__}")
+        if same.method not in METHODS or same.method == method.name:
+            raise ValueError(f"method {method.name!r}: same_as names {same.method!r}, not another registered method; "
+                             f"valid: {', '.join(m for m in METHODS if m != method.name)}")
+        bad = [f for f in (same.field, same.equals) if f not in known]
+        if bad:
+            raise ValueError(f"method {method.name!r}: same_as fields {bad} are not RunConfig fields")
     if not callable(method.factory):
         raise ValueError(f"method {method.name!r}: factory must be callable (config, policy, robot) -> Planner")
     METHODS[method.name] = method
@@ -190,6 +224,15 @@ def default_methods(condition: str) -> tuple[str, ...]:
 def make_planner(name: str, config, policy, robot):
     """The planner of method ``name`` for a run's :class:`~.config.RunConfig`."""
     return get_method(name).factory(config, policy, robot)
+
+
+def same_as(name: str, config) -> str | None:
+    """The method whose episodes are method ``name``'s under ``config`` (its
+    :attr:`Method.same_as` when the two fields are equal), else None."""
+    same = get_method(name).same_as
+    if same is None or getattr(config, same.field) != getattr(config, same.equals):
+        return None
+    return same.method
 
 
 def settings(name: str, config) -> dict:

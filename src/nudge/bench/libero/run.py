@@ -44,7 +44,7 @@ from ..kit.executor import Executor, Progress, jsonl_counter
 from ..kit.report import machine_info, markdown_table
 from .cli import Bench
 from .config import RunConfig
-from .methods import METHODS, settings
+from .methods import METHODS, same_as, settings
 
 __all__ = ["run", "summarize", "aggregate", "episodes_job", "worker_setup", "read_records",
            "QUICK_NOTE"]
@@ -299,20 +299,22 @@ def run(args: argparse.Namespace) -> int:
                 print(f"kappa = {config.kappa:.4g} ({kappa_source})", file=sys.stderr)
             if needs("rho_cal"):
                 config, rho_source, rho_table = calibration.calibrate_rho(config, executor)
-                print(f"nudge-cal: rho = {config.rho_cal:g} ({rho_source})", file=sys.stderr)
-            same_rho = needs("rho_cal") and config.rho_cal == config.rho
-            if same_rho:  # the same planner as nudge: its episodes are nudge's
-                cells = [(c, "nudge") if m == "nudge-cal" else (c, m) for c, m in cells]
+                print(f"rho_cal = {config.rho_cal:g} ({rho_source})", file=sys.stderr)
+            # a method whose planner is another's under this config runs no episodes of its own
+            alias = {m: base for m in methods if (base := same_as(m, config)) is not None}
+            cells = [(c, alias.get(m, m)) for c, m in cells]
             _episodes(config, executor, cells)
         finally:
             _close_task()
     keep = {(t, i, c, m) for t in config.tasks for i in config.inits for c, m in cells}
     records = [r for r in read_records(out) if (r["task"], r["init"], r["condition"], r["method_key"]) in keep
                and r.get("settings") == settings(r["method_key"], config)]
-    if same_rho:
-        cal_conds = {c for c, m in config.cells() if m == "nudge-cal"} if not config.quick else set()
-        records += [{**r, "method_key": "nudge-cal", "method": r["method"] + " (calibrated: the same rho)"}
-                    for r in records if r["method_key"] == "nudge" and r["condition"] in cal_conds]
+    ran = list(records)
+    for m, base in alias.items():  # its records are the other's, relabelled, in the conditions it runs in
+        conds = {c for c, k in config.cells() if k == m} if not config.quick else set()
+        note = get_method(m).same_as.note
+        records += [{**r, "method_key": m, "method": f"{r['method']} ({note})"}
+                    for r in ran if r["method_key"] == base and r["condition"] in conds]
     summary = summarize(records)
     record = _result(args, config, methods, summary, records, time.perf_counter() - t0,
                      kappa_source=kappa_source, rho_source=rho_source, rho_table=rho_table)
