@@ -52,6 +52,21 @@ def test_malformed_sphere_files_raise(tmp_path):
         load_spheres(tmp_path / "absent.yml")
 
 
+@pytest.mark.parametrize("entry, match", [
+    ("{center: [0, 0, 0], radius: true}", r"\['panda_link1'\]\[1\]: radius must be a number \(metres\), got True"),
+    ("{center: [0, 0, 0], radius: '0.05'}", r"\['panda_link1'\]\[1\]: radius must be a number \(metres\), got '0.05'"),
+    ("{center: [0, false, 0], radius: 0.05}", r"\['panda_link1'\]\[1\]: center entries must be numbers \(metres\), got False"),
+    ("{center: '123', radius: 0.05}", r"\['panda_link1'\]\[1\]: center entries must be numbers \(metres\), got '1'"),
+])
+def test_booleans_and_strings_are_not_numbers(tmp_path, entry, match):
+    """``radius: true`` was read as 1 m and ``center: '123'`` as (1, 2, 3): refused, naming the
+    file, the link and the entry, as scene files do."""
+    f = tmp_path / "s.yml"
+    f.write_text(f"collision_spheres:\n  panda_link1:\n    - {{center: [0, 0, 0], radius: 0.05}}\n    - {entry}\n")
+    with pytest.raises(ValueError, match=r"s\.yml: collision_spheres" + match):
+        load_spheres(f)
+
+
 def test_sphere_files_are_read_strictly(tmp_path):
     """Sphere files come from elsewhere (cuRobo configs, other projects): an alias bomb, a key
     given twice or a huge file is a ValueError naming the file, at once (was: yaml.safe_load

@@ -106,6 +106,14 @@ def _finite(v: object) -> bool:
     return math.isfinite(x) and abs(x) <= MAX_LENGTH
 
 
+def _number(v, where: str, what: str) -> float:
+    """``v`` as a float; a bool (``radius: true`` would read as 1 m) or a string (``"0.05"``)
+    is a ``ValueError`` naming the entry (``where``) and ``what``, as scene files refuse them."""
+    if isinstance(v, (bool, str)):
+        raise ValueError(f"{where}: {what} (metres), got {v!r}")
+    return float(v)
+
+
 def parse_spheres(data: Mapping) -> list[CollisionSphere]:
     """Spheres from a parsed YAML mapping (any of the accepted layouts, see module doc)."""
     if not isinstance(data, Mapping):
@@ -122,9 +130,11 @@ def parse_spheres(data: Mapping) -> list[CollisionSphere]:
             raise ValueError(f"collision_spheres[{link!r}] must be a list of {{center, radius}}, got {items!r}")
         for k, item in enumerate(items):
             try:
-                center = tuple(float(v) for v in item["center"])
-                radius = float(item["radius"])
-            except (KeyError, TypeError, ValueError) as exc:
+                raw_center, raw_radius = item["center"], item["radius"]
+                where = f"collision_spheres[{link!r}][{k}]"
+                center = tuple(_number(v, where, "center entries must be numbers") for v in raw_center)
+                radius = _number(raw_radius, where, "radius must be a number")
+            except (KeyError, TypeError) as exc:
                 raise ValueError(
                     f"collision_spheres[{link!r}][{k}] must be {{center: [x, y, z], radius: r}}, got {item!r}"
                 ) from exc
