@@ -46,10 +46,19 @@ def test_quick_benchmark_writes_everything_and_reproduces(tmp_path, capsys):
 
 def test_demo_prints_a_table_and_writes_figures(tmp_path, capsys):
     assert main(["demo", "--episodes", "4", "--out", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
+    assert "(episodes, table and figures, after loading)" in captured.err
     assert "| Vanilla |" in out and "| NUDGE rho=0.3 |" in out
     assert (tmp_path / "demo_paths.png").stat().st_size > 10_000
     assert (tmp_path / "demo_denoising.png").stat().st_size > 10_000
+
+
+def test_demo_without_figures_says_so_and_writes_none(tmp_path, capsys):
+    assert main(["demo", "--episodes", "2", "--no-figures", "--out", str(tmp_path)]) == 0
+    captured = capsys.readouterr()
+    assert "| Vanilla |" in captured.out and "(episodes and table, after loading)" in captured.err
+    assert "figures" not in captured.err.splitlines()[-1] and not list(tmp_path.glob("*.png"))
 
 
 @pytest.mark.parametrize("command", ["sphere", "sphere-demos", "sphere-train"])

@@ -201,10 +201,6 @@ class LiberoTask:
         self.data.mocap_pos[self.slots.mocap_ids[slot]] = np.asarray(center, dtype=np.float64)
         self.obstacles[slot] = dataclasses.replace(self.obstacles[slot], center=tuple(map(float, center)))
 
-    def start_motion(self, path) -> None:
-        """Make obstacle 0 follow ``path`` (an :class:`~.obstacles.MovingPath`) from now on."""
-        self.motion, self.time = path, 0.0
-
     def clearance(self, center, radius: float, distmax: float = 0.2) -> float:
         """Signed distance from a sphere (centre, radius) to every collision geom of the
         scene except the obstacles (robot, objects, floor), at the current state."""

@@ -93,5 +93,6 @@ def run(args: argparse.Namespace) -> int:
                      robot=robot.with_spheres("arm_hand"), checker=checker)
         denoising_figure(policy, episodes, record, args.out / "demo_denoising.png", rho=args.rho, q_vanilla=qs["Vanilla"])
         print(f"wrote {args.out / 'demo_paths.png'} and {args.out / 'demo_denoising.png'}", file=sys.stderr)
-    print(f"done in {time.perf_counter() - t0:.1f} s (episodes, table and figures, after loading)", file=sys.stderr)
+    done = "episodes and table" if args.no_figures else "episodes, table and figures"
+    print(f"done in {time.perf_counter() - t0:.1f} s ({done}, after loading)", file=sys.stderr)
     return 0

@@ -127,8 +127,8 @@ def select_gauss_newton(policy: SpherePolicy, calib: Episodes, kappa: float, noi
         summaries[f"gain={gain:g}, iters={iters}"] = s
     gain, iters = max(scores, key=scores.get)
     if progress:
-        print(f"  Gauss-Newton step chosen on the calibration episodes: gain {gain:g}, {iters} iteration(s)",
-              file=sys.stderr)
+        print(f"  Gauss-Newton step chosen on the calibration episodes: gain {gain:g}, {iters} "
+              f"iteration{'' if iters == 1 else 's'}", file=sys.stderr)
     return nudge.GaussNewtonStep(gain=gain, iters=iters), summaries
 
 
