@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from nudge.bench.kit.commands import Command, check_count, check_writable
+from nudge.bench.kit.commands import Command, check_count, check_seed, check_writable
 from nudge.bench.kit.ranges import parse_flag
 
 from .env import N_INITS, TASKS, TEST_INITS
@@ -105,6 +105,8 @@ class Bench:
 
     @staticmethod
     def run(args: argparse.Namespace) -> int:
+        check_seed("--seed", args.seed)
+        check_seed("--noise-seed", args.noise_seed)
         from .config import RunConfig
 
         config = RunConfig.from_args(args)  # every value checked once (torch-free), then --out, then the run
@@ -135,6 +137,7 @@ class Demos:
 
     @staticmethod
     def run(args: argparse.Namespace) -> int:
+        check_seed("--seed", args.seed)
         from . import require_libero
         from .demos import demo_path, digest, generate, plan
 
@@ -185,6 +188,7 @@ class Train:
 
     @staticmethod
     def run(args: argparse.Namespace) -> int:
+        check_seed("--seed", args.seed)
         import math
         import sys
 
@@ -248,6 +252,7 @@ class Fidelity:
 
     @staticmethod
     def run(args: argparse.Namespace) -> int:
+        check_seed("--seed", args.seed)
         _tasks("--tasks", args.tasks)
         if args.demos_per_task is not None:
             check_count("--demos-per-task", args.demos_per_task)
