@@ -24,7 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["Command", "check_count", "check_fraction", "check_seed", "check_writable", "command_line", "MAX_SEED"]
+__all__ = ["Command", "add_training_arguments", "check_count", "check_fraction", "check_seed", "check_writable",
+           "command_line", "MAX_SEED"]
 
 MAX_SEED = 2**63 - 1  # the largest seed every generator takes (torch.manual_seed, numpy, random)
 
@@ -55,6 +56,21 @@ class Command:
         module, _, attribute = self.module.partition(":")
         loaded = importlib.import_module(module)
         return getattr(loaded, attribute) if attribute else loaded
+
+
+def add_training_arguments(p: argparse.ArgumentParser, *, steps: int, batch: int, hidden: int, depth: int = 4,
+                           lr: float | None = None, threads: int = 1) -> None:
+    """The flags every task's ``*-train`` command shares, with the task's defaults: ``--steps``,
+    ``--batch``, ``--hidden`` and ``--depth`` (the kit's denoiser), ``--lr`` (only where
+    ``lr`` is given), ``--seed`` and ``--threads``."""
+    p.add_argument("--steps", type=int, default=steps, help=f"optimizer steps (default {steps:,})")
+    p.add_argument("--batch", type=int, default=batch, help=f"batch size (default {batch})")
+    p.add_argument("--hidden", type=int, default=hidden, help=f"hidden width of the denoiser (default {hidden})")
+    p.add_argument("--depth", type=int, default=depth, help=f"residual blocks of the denoiser (default {depth})")
+    if lr is not None:
+        p.add_argument("--lr", type=float, default=lr, help=f"peak learning rate (default {lr:g})")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--threads", type=int, default=threads, help=f"torch CPU threads (default {threads})")
 
 
 def check_count(flag: str, value, minimum=1, maximum=None) -> None:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from nudge.bench.kit.commands import Command, check_count, check_seed, check_writable
+from nudge.bench.kit.commands import Command, add_training_arguments, check_count, check_seed, check_writable
 from nudge.bench.kit.ranges import parse_flag
 
 from .env import N_INITS, TASKS, TEST_INITS
@@ -175,15 +175,9 @@ class Train:
         p.add_argument("--out", type=Path, default=Path("data/libero_policy.safetensors"),
                        help="checkpoint to write; loss log, loss plot and a provenance README beside it "
                             "(default data/libero_policy.safetensors)")
-        p.add_argument("--steps", type=int, default=20_000, help="optimizer steps (default 20,000)")
-        p.add_argument("--batch", type=int, default=256, help="batch size (default 256)")
-        p.add_argument("--hidden", type=int, default=256, help="hidden width of the denoiser (default 256)")
-        p.add_argument("--depth", type=int, default=4, help="residual blocks of the denoiser (default 4)")
-        p.add_argument("--lr", type=float, default=3e-4, help="peak learning rate (default 3e-4)")
+        add_training_arguments(p, steps=20_000, batch=256, hidden=256, lr=3e-4, threads=1)
         p.add_argument("--inits", default=None,
                        help="train on the demos of these init states only, e.g. 10-24 (default: every demo found)")
-        p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-        p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     @staticmethod

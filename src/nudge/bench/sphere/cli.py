@@ -14,7 +14,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from nudge.bench.kit.commands import Command, check_count, check_fraction, check_seed, check_writable
+from nudge.bench.kit.commands import (Command, add_training_arguments, check_count, check_fraction, check_seed,
+                                      check_writable)
 
 __all__ = ["COMMANDS", "DEMO", "Bench", "Demos", "Train", "SPHERE_ROBOTS", "MAX_EPISODES"]
 
@@ -118,12 +119,7 @@ class Train:
         p.add_argument("--out", type=Path, default=Path("data/sphere_policy.safetensors"),
                        help="checkpoint to write; a loss plot is written beside it "
                             "(default data/sphere_policy.safetensors)")
-        p.add_argument("--steps", type=int, default=30_000, help="optimizer steps (default 30,000)")
-        p.add_argument("--batch", type=int, default=512, help="batch size (default 512)")
-        p.add_argument("--hidden", type=int, default=512, help="hidden width of the denoiser (default 512)")
-        p.add_argument("--depth", type=int, default=4, help="residual blocks of the denoiser (default 4)")
-        p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-        p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+        add_training_arguments(p, steps=30_000, batch=512, hidden=512, threads=2)
         p.add_argument("--state-noise", type=float, default=0.05,
                        help="state-noise augmentation std in rad; 0 = off (default 0.05)")
         p.add_argument("--noise-frac", type=float, default=0.5, help="fraction of samples perturbed (default 0.5)")
