@@ -114,3 +114,83 @@ def test_a_voxel_map_is_drawn_within_the_chosen_distance(server):
         viewer.set("map distance", d)
         shown = viewer.nodes["map"]
         assert len(shown.points) == max(int((dist <= d).sum()), 1) and shown.visible == bool((dist <= d).any())
+
+
+def _chunk_trace(world=None):
+    import torch
+
+    import nudge
+    from nudge.samplers import ddim_sample
+    from nudge.viz.trace import trace_guided_run
+    from nudge.world import Box
+
+    robot = nudge.load_robot("panda").with_spheres("arm_hand")
+    q_t = robot.pose("ready").float()[None]
+    guide = nudge.Guide(nudge.CollisionCost(robot, world or Box([0.45, 0, 0.45], [0.05, 0.05, 0.05])),
+                        nudge.decoders.JointDelta(robot), w=0.05)
+    noise = 0.05 * torch.randn(1, 4, 7, generator=torch.Generator().manual_seed(2))
+    trace = trace_guided_run(lambda g: ddim_sample(lambda x, t, c: x - 0.02, None, q_t=q_t, guide=g, num_steps=2,
+                                                   noise=noise, return_trace=True), guide, q_t)
+    return robot, trace
+
+
+def test_a_chunk_trace_carries_the_link_poses_of_forward_kinematics(tmp_path):
+    import torch
+
+    from nudge.rotations import quaternion_to_matrix
+    from nudge.viz.meshes import MESH_SOURCES
+    from nudge.viz.trace import save_trace
+
+    robot, trace = _chunk_trace()
+    trace = load_trace(save_trace(trace, tmp_path / "chunk.npz"))
+    assert trace.meta["pose_links"] == list(MESH_SOURCES["panda"].links)
+    q = trace.arrays["q_tilde"]
+    poses = trace.arrays["q_tilde__poses"]
+    assert poses.dtype == np.float32 and poses.shape == (*q.shape[:-1], len(MESH_SOURCES["panda"].links), 7)
+    fk = robot.forward_kinematics(torch.as_tensor(q, dtype=torch.float64))
+    for i, link in enumerate(trace.meta["pose_links"]):
+        np.testing.assert_allclose(poses[..., i, :3], fk[link][..., :3, 3].numpy(), atol=1e-6)
+        R = quaternion_to_matrix(torch.as_tensor(poses[..., i, 3:], dtype=torch.float64))
+        np.testing.assert_allclose(R.numpy(), fk[link][..., :3, :3].numpy(), atol=1e-6)
+
+
+def test_a_trace_without_link_poses_still_opens_and_says_why(tmp_path, server):
+    from nudge.viz.trace import RunTrace, save_trace
+    from nudge.viz.viewer import Viewer
+
+    _, trace = _chunk_trace()
+    arrays = {k: v for k, v in trace.arrays.items() if not k.endswith("__poses")}
+    meta = {k: v for k, v in trace.meta.items() if k != "pose_links"}
+    old = load_trace(save_trace(RunTrace(meta, arrays), tmp_path / "old.npz"))
+    viewer = Viewer(old, server)
+    assert viewer.nodes["meshes"] == {} and "no link poses" in viewer.no_meshes
+    assert viewer.sliders["meshes"].value is False and viewer.sliders["meshes"].disabled
+    viewer.set("chunk step", 0)
+    episode = Viewer(load_trace(LIBERO_TRACE), server)  # the committed trace predates link poses
+    assert episode.nodes["meshes"] == {} and "no link poses" in episode.no_meshes
+    bad = dict(trace.arrays, q_t__poses=trace.arrays["q_t__poses"][:3])
+    with pytest.raises(ValueError, match=r"array q_t__poses has shape \(3, 7\); expected \[\.\.\., 11, 7\]"):
+        save_trace(RunTrace(trace.meta, bad), tmp_path / "bad.npz")
+
+
+def test_the_viewer_draws_a_mesh_per_panda_link_at_the_traced_pose(server):
+    pytest.importorskip("pybullet_data", reason="the Panda's meshes come from pybullet: pip install -e '.[benchmarks]'")
+    from nudge.viz.meshes import MESH_SOURCES
+    from nudge.viz.viewer import Viewer
+
+    _, trace = _chunk_trace()
+    viewer = Viewer(trace, server)
+    meshes = viewer.nodes["meshes"]
+    assert viewer.no_meshes == "" and list(meshes) == list(MESH_SOURCES["panda"].links)
+    viewer.set("chunk step", 1)
+    viewer.set("denoising step", 1)
+    poses = trace.arrays["q_tilde__poses"][0, 1]
+    for pose, handle in zip(poses, meshes.values()):
+        np.testing.assert_allclose(handle.position, pose[:3], atol=1e-6)
+        np.testing.assert_allclose(handle.wxyz, pose[3:], atol=1e-6)
+        assert handle.visible
+    viewer.set("meshes", False)
+    viewer.set("spheres", False)
+    assert not any(h.visible for h in meshes.values()) and not viewer.nodes["robot"].visible
+    viewer.set("meshes", True)
+    assert all(h.visible for h in meshes.values())

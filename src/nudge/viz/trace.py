@@ -30,7 +30,11 @@ Every joint array ``X`` of shape ``[..., n_q]`` comes with its geometry, compute
 by the writer so the viewer needs neither torch nor the robot model: ``X__spheres
 [..., S, 3]`` (float16, sphere centres), ``X__clearance [..., S]`` (float16: distance
 of each sphere's surface to the world, m), ``X__links [..., P, 3]`` (float16, the link
-origins and the tool point), ``X__tcp [..., 3]`` (float32, the tool point).
+origins and the tool point), ``X__tcp [..., 3]`` (float32, the tool point) and, for a
+robot with link meshes (:data:`nudge.viz.meshes.MESH_SOURCES`: the built-in ``panda``),
+``X__poses [..., M, 7]`` (float32, position then quaternion wxyz of each link in meta
+``pose_links``). ``poses`` is optional: a trace written before it existed still reads
+(the viewer then draws no meshes).
 
 The world (meta ``world``): ``primitives`` (a list in the scene-file format of
 :mod:`nudge.world.scene`: ``{"type": "box", "center": [...], "half_extents": [...],
@@ -54,7 +58,7 @@ from typing import Any, Callable
 import numpy as np
 
 __all__ = ["TRACE_FORMAT", "TRACE_VERSION", "RunTrace", "load_trace", "save_trace", "trace_guided_run",
-           "describe_world", "config_geometry", "link_segments", "KINDS"]
+           "describe_world", "config_geometry", "link_segments", "pose_links", "KINDS"]
 
 TRACE_FORMAT = "nudge-trace"
 TRACE_VERSION = 1
@@ -65,6 +69,7 @@ KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
                                                   "esdf_offsets")),
 }
 GEOMETRY = ("spheres", "clearance", "links", "tcp")
+OPTIONAL_GEOMETRY = ("poses",)  # X__poses: only for a robot with meshes, absent in older traces
 MAX_VOXELS = 200_000  # a world's voxel list in a trace (the file stays small; raise max_distance's bar instead)
 
 
@@ -81,8 +86,10 @@ class RunTrace:
         return self.meta["kind"]
 
     def geometry(self, name: str) -> dict[str, np.ndarray]:
-        """The geometry of joint array ``name``: ``spheres``, ``clearance``, ``links``, ``tcp``."""
-        return {g: self.arrays[f"{name}__{g}"] for g in GEOMETRY}
+        """The geometry of joint array ``name``: ``spheres``, ``clearance``, ``links``, ``tcp``
+        and, where the trace has them, ``poses``."""
+        return {g: self.arrays[f"{name}__{g}"] for g in (*GEOMETRY, *OPTIONAL_GEOMETRY)
+                if f"{name}__{g}" in self.arrays}
 
 
 # -- the world ----------------------------------------------------------------------------
@@ -166,13 +173,24 @@ def link_segments(robot) -> tuple[list[str], np.ndarray]:
     return names, np.asarray(segments, dtype=np.int32)
 
 
+def pose_links(robot) -> list[str]:
+    """The links whose poses a trace stores: those with a mesh (:func:`nudge.viz.meshes.mesh_links`)."""
+    from .meshes import mesh_links
+
+    return [n for n in mesh_links(robot.name) if n in robot.link_names]
+
+
 def config_geometry(robot, q, world=None) -> dict[str, np.ndarray]:
     """What the viewer draws of joints ``q [..., n_q]`` (module doc): ``spheres``,
-    ``clearance`` (against ``world``; +inf where there is none), ``links``, ``tcp``."""
+    ``clearance`` (against ``world``; +inf where there is none), ``links``, ``tcp`` and,
+    for a robot with meshes, ``poses [..., M, 7]`` (position, wxyz of :func:`pose_links`)."""
     import torch
+
+    from nudge.rotations import matrix_to_quaternion
 
     q = robot.check_q(torch.as_tensor(np.asarray(q), dtype=torch.float64))
     names, _ = link_segments(robot)
+    posed = pose_links(robot)
     with torch.inference_mode():
         p = robot.sphere_centers(q)
         if world is not None and not world.is_empty:
@@ -182,8 +200,12 @@ def config_geometry(robot, q, world=None) -> dict[str, np.ndarray]:
         fk = robot.forward_kinematics(q)
         tcp = robot.ee_pose(q)[..., :3, 3]
         links = torch.stack([fk[n][..., :3, 3] for n in names[:-1]] + [tcp], dim=-2)
-    return {"spheres": p.numpy().astype(np.float16), "clearance": clear.numpy().astype(np.float16),
-            "links": links.numpy().astype(np.float16), "tcp": tcp.numpy().astype(np.float32)}
+        out = {"spheres": p.numpy().astype(np.float16), "clearance": clear.numpy().astype(np.float16),
+               "links": links.numpy().astype(np.float16), "tcp": tcp.numpy().astype(np.float32)}
+        if posed:
+            T = torch.stack([fk[n] for n in posed], dim=-3)
+            out["poses"] = torch.cat([T[..., :3, 3], matrix_to_quaternion(T[..., :3, :3])], -1).numpy().astype(np.float32)
+    return out
 
 
 def add_joints(arrays: dict[str, np.ndarray], name: str, robot, q, world=None) -> None:
@@ -197,7 +219,7 @@ def robot_meta(robot, spheres: str) -> tuple[dict, dict[str, np.ndarray]]:
     """The header fields and arrays every trace shares about its robot."""
     names, segments = link_segments(robot)
     return ({"robot": robot.name, "spheres": spheres, "n_q": robot.n_q, "n_spheres": robot.n_spheres,
-             "links": names},
+             "links": names, "pose_links": pose_links(robot)},
             {"radii": robot.sphere_radii.double().numpy().astype(np.float32), "link_segments": segments})
 
 
@@ -259,8 +281,12 @@ def _check(meta: object, arrays: dict[str, np.ndarray], file: str) -> None:
         if q.ndim < 1 or q.shape[-1] != n_q or spheres.shape != (*q.shape[:-1], S, 3):
             raise ValueError(f"{file}: array {j} has shape {q.shape} and its spheres {spheres.shape}; expected "
                              f"[..., {n_q}] and [..., {S}, 3]")
-        for g in GEOMETRY:
-            if not np.all(np.isfinite(arrays[f"{j}__{g}"])) and g != "clearance":
+        poses = arrays.get(f"{j}__poses")
+        if poses is not None and poses.shape != (*q.shape[:-1], len(meta.get("pose_links", ())), 7):
+            raise ValueError(f"{file}: array {j}__poses has shape {poses.shape}; expected [..., "
+                             f"{len(meta.get('pose_links', ()))}, 7] (one position + wxyz per meta pose_links)")
+        for g in (*GEOMETRY, *OPTIONAL_GEOMETRY):
+            if f"{j}__{g}" in arrays and not np.all(np.isfinite(arrays[f"{j}__{g}"])) and g != "clearance":
                 raise ValueError(f"{file}: array {j}__{g} has non-finite values")
     if not isinstance(meta.get("world"), dict) or not isinstance(meta["world"].get("primitives"), list):
         raise ValueError(f"{file}: trace header lacks world.primitives")

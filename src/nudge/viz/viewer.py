@@ -14,9 +14,12 @@
   chunk guided and unguided, and that replan's ESDF.
 * both: *map distance*: the ESDF's voxels within that distance (m) of a surface.
 
-The robot is drawn as its collision spheres, coloured by clearance (:data:`CLEAR`,
+The robot is drawn as its link meshes in :data:`MESH` grey (for the built-in ``panda``,
+read from pybullet's package data, :mod:`nudge.viz.meshes`, placed at the link poses the
+trace stores) and its collision spheres, coloured by clearance (:data:`CLEAR`,
 :data:`NEAR` within ``d_safe``, :data:`HIT` penetrating), over its skeleton (link
-origins joined, :data:`LINK`): the built-in robots ship kinematics without meshes.
+origins joined, :data:`LINK`); checkboxes *meshes* and *spheres* show either. Without
+pybullet, or for a trace without link poses, the GUI says why and draws spheres only.
 Obstacles are :data:`WORLD` green, ESDF voxels :data:`MAP` blue-green. Everything is in the robot's base frame, z up.
 
 :func:`export_html` writes the same scene (the sliders where they stand) as one
@@ -32,9 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from .browser import free_port
+from .meshes import load_link_meshes
 from .trace import RunTrace, load_trace
 
-__all__ = ["view", "export_html", "Viewer", "require_viser", "CLEAR", "NEAR", "HIT", "WORLD", "LINK", "SPECTRUM"]
+__all__ = ["view", "export_html", "Viewer", "require_viser", "CLEAR", "NEAR", "HIT", "WORLD", "LINK", "MESH",
+           "SPECTRUM"]
 
 CLEAR, NEAR, HIT = (40, 90, 220), (245, 150, 20), (220, 30, 30)  # robot spheres by clearance
 UNGUIDED = (220, 60, 60)   # the unguided chunk's path and swept spheres
@@ -42,6 +47,7 @@ GUIDED = (40, 90, 220)     # the guided chunk's
 WORLD = (40, 170, 70)      # obstacles
 MAP = (20, 130, 170)       # ESDF voxels (lighter: farther from a surface)
 LINK = (40, 40, 40)
+MESH = (175, 175, 180)     # the robot's link meshes
 #: The denoising spectrum (viridis anchors), first estimate to last.
 SPECTRUM = np.array([(68, 1, 84), (59, 82, 139), (33, 145, 140), (94, 201, 98), (253, 231, 37)], dtype=float)
 
@@ -93,13 +99,17 @@ class Viewer:
         server: the ``viser.ViserServer``.
         trace: the :class:`~nudge.viz.trace.RunTrace`.
         sliders: the GUI handles by name (sliders ``"denoising step"``, ``"chunk step"``,
-            ``"control step"``, ``"plan step"``, ``"map distance"``; checkboxes ``"before
-            guidance"``, ``"unguided chunk"``, ``"swept spheres"``, ``"denoising spectrum"``);
+            ``"control step"``, ``"plan step"``, ``"map distance"``; checkboxes ``"meshes"``,
+            ``"spheres"``, ``"before guidance"``, ``"unguided chunk"``, ``"swept spheres"``,
+            ``"denoising spectrum"``);
             setting a handle's ``value`` from Python (or :meth:`set`) redraws the scene as
             dragging it does.
         nodes: scene handles of what the controls move: ``"robot"`` (the robot's spheres),
+            ``"meshes"`` (``{link: mesh handle}`` of the robot; empty without meshes),
             ``"ghost"`` (the unguided chunk's, or the planned chunk's, configuration), ``"map"``
             (the ESDF voxels shown).
+        meshes: ``{link: (vertices, faces)}`` drawn at the trace's ``poses`` (empty: none),
+            ``no_meshes``: why not (``""`` when drawn).
     """
 
     def __init__(self, trace: RunTrace, server) -> None:
@@ -114,6 +124,7 @@ class Viewer:
         scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, plane="xy")
         self._camera()
         self._gui_header()
+        self._link_meshes()
         self._draw_primitives("/world", self.meta["world"].get("primitives", []))
         if trace.kind == "chunk":
             self._build_chunk()
@@ -139,6 +150,22 @@ class Viewer:
         note = self.meta.get("note", "")
         self.server.gui.add_markdown(f"**{title}**" + (f"\n\n{note}" if note else ""))
 
+    def _link_meshes(self) -> None:
+        """Load the robot's meshes when the trace stores link poses; add the *meshes* and
+        *spheres* checkboxes; say once in the GUI why there are no meshes."""
+        key = "q_guided" if self.trace.kind == "chunk" else "q"
+        self.pose_links = list(self.meta.get("pose_links", ()))
+        if not self.pose_links or f"{key}__poses" not in self.a:
+            self.meshes, self.no_meshes = {}, "this trace stores no link poses (written before they were)"
+        else:
+            self.meshes, self.no_meshes = load_link_meshes(self.meta["robot"])
+        gui = self.server.gui
+        if self.no_meshes:
+            gui.add_markdown(f"robot drawn as spheres only: {self.no_meshes}")
+        self.sliders["meshes"] = gui.add_checkbox("meshes", bool(self.meshes), disabled=not self.meshes)
+        self.sliders["spheres"] = gui.add_checkbox("spheres", True)
+        self.nodes["meshes"] = {}
+
     def _spheres(self, name: str, centers, colors, opacity: float | None = None, scale: float = 1.0):
         c = np.asarray(centers, dtype=np.float32).reshape(-1, 3)
         n = len(c)
@@ -150,22 +177,40 @@ class Viewer:
             opacity=opacity, lod="off", cast_shadow=False, receive_shadow=False)
 
     def _robot(self, name: str, geom: dict, index, opacity: float | None = None):
-        """Spheres and skeleton of one configuration ``geom[...][index]``."""
+        """Spheres, skeleton and link meshes (``{link: handle}``) of one configuration
+        ``geom[...][index]``."""
         spheres = self._spheres(f"{name}/spheres", geom["spheres"][index],
                                 clearance_colors(geom["clearance"][index], self.d_safe), opacity)
         links = self.server.scene.add_line_segments(f"{name}/links", self._link_points(geom["links"][index]), LINK,
                                                     thickness=0.025)
-        return spheres, links
+        meshes = {}
+        if self.meshes:
+            poses = np.asarray(geom["poses"][index], dtype=float)
+            for link, pose in zip(self.pose_links, poses):
+                v, f = self.meshes[link]
+                meshes[link] = self.server.scene.add_mesh_simple(
+                    f"{name}/meshes/{link}", v, f, color=MESH, opacity=opacity, cast_shadow=False,
+                    receive_shadow=False, wxyz=pose[3:], position=pose[:3])
+        return spheres, links, meshes
 
     def _link_points(self, pts) -> np.ndarray:
         pts = np.asarray(pts, dtype=np.float32)
         return pts[self.a["link_segments"]]
 
-    def _set_robot(self, handles, geom: dict, index) -> None:
-        spheres, links = handles
+    def _set_robot(self, handles, geom: dict, index, visible: bool = True) -> None:
+        """Move one robot's handles (:meth:`_robot`) to ``geom[...][index]``; show it where
+        ``visible``, its spheres and meshes as their checkboxes say."""
+        spheres, links, meshes = handles
         spheres.batched_positions = np.asarray(geom["spheres"][index], dtype=np.float32)
         spheres.batched_colors = clearance_colors(geom["clearance"][index], self.d_safe)
+        spheres.visible = bool(visible and self.sliders["spheres"].value)
         links.points = self._link_points(geom["links"][index])
+        links.visible = bool(visible)
+        if meshes:
+            poses = np.asarray(geom["poses"][index], dtype=float)
+            for pose, handle in zip(poses, meshes.values()):
+                handle.position, handle.wxyz = pose[:3], pose[3:]
+                handle.visible = bool(visible and self.sliders["meshes"].value)
 
     def _draw_primitives(self, root: str, prims: list[dict]) -> list:
         import trimesh
@@ -250,22 +295,22 @@ class Viewer:
         spec = scene.add_line_segments("/chunk/spectrum", segs, np.repeat(cols[:, None], 2, axis=1),
                                        thickness=0.004)
         ghost = self._robot("/chunk/unguided/robot", g_plain, H - 1, opacity=0.35)
-        plain.extend(ghost)
         robot = self._robot("/chunk/robot", g_tilde, (K - 1, H - 1))
-        self.nodes.update(robot=robot[0], ghost=ghost[0])
+        self.nodes.update(robot=robot[0], ghost=ghost[0], meshes=robot[2])
 
         def redraw(_=None) -> None:
             with self._lock:
                 k, h = int(k_slider.value) - 1, int(h_slider.value)
                 self._set_robot(robot, g_hat if before.value else g_tilde, (k, h))
-                self._set_robot(ghost, g_plain, h)
+                self._set_robot(ghost, g_plain, h, visible=bool(show_plain.value))
                 for hd in plain:
                     hd.visible = bool(show_plain.value)
                 swept[0].visible = bool(show_swept.value)
                 swept[1].visible = bool(show_swept.value and show_plain.value)
                 spec.visible = bool(show_spectrum.value)
 
-        for handle in (k_slider, h_slider, before, show_plain, show_swept, show_spectrum):
+        for handle in (k_slider, h_slider, before, show_plain, show_swept, show_spectrum, self.sliders["meshes"],
+                       self.sliders["spheres"]):
             handle.on_update(redraw)
         redraw()
 
@@ -289,7 +334,7 @@ class Viewer:
                              "unguided chunk": show_plain})
         robot = self._robot("/episode/robot", g_q, 0)
         ghost = self._robot("/episode/plan/robot", g_plan, (0, H - 1), opacity=0.35)
-        self.nodes.update(robot=robot[0], ghost=ghost[0])
+        self.nodes.update(robot=robot[0], ghost=ghost[0], meshes=robot[2])
         handles: dict[str, object] = {}
 
         def replan_at(t: int) -> int:
@@ -318,7 +363,7 @@ class Viewer:
                 status.content = (f"control step {t} of {T - 1}; replan {r} (planned at step {steps[r]}); "
                                   f"min sphere clearance to the obstacles {1e3 * clear:.0f} mm")
 
-        for handle in (t_slider, h_slider, d_slider, show_plain):
+        for handle in (t_slider, h_slider, d_slider, show_plain, self.sliders["meshes"], self.sliders["spheres"]):
             handle.on_update(redraw)
         redraw()
 
