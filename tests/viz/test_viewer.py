@@ -194,3 +194,16 @@ def test_the_viewer_draws_a_mesh_per_panda_link_at_the_traced_pose(server):
     assert not any(h.visible for h in meshes.values()) and not viewer.nodes["robot"].visible
     viewer.set("meshes", True)
     assert all(h.visible for h in meshes.values())
+
+
+def test_without_the_mesh_package_the_viewer_draws_spheres_and_says_why(server, monkeypatch):
+    from dataclasses import replace
+
+    from nudge.viz import meshes
+    from nudge.viz.viewer import Viewer
+
+    _, trace = _chunk_trace()
+    monkeypatch.setitem(meshes.MESH_SOURCES, "panda", replace(meshes.MESH_SOURCES["panda"], package="not_installed_data"))
+    viewer = Viewer(trace, server)
+    assert viewer.nodes["meshes"] == {} and "not_installed_data" in viewer.no_meshes
+    assert viewer.sliders["meshes"].disabled and viewer.nodes["robot"].visible
