@@ -17,7 +17,7 @@ LIBERO_TRACE = REPO / "benchmarks" / "results" / "libero" / "traces" / "task0_in
 
 def test_the_committed_libero_trace_is_an_episode_of_the_committed_run():
     trace = load_trace(LIBERO_TRACE)
-    assert trace.kind == "episode" and LIBERO_TRACE.stat().st_size < 500_000
+    assert trace.kind == "episode" and LIBERO_TRACE.stat().st_size < 700_000
     a, meta = trace.arrays, trace.meta
     line = next(json.loads(x) for x in (REPO / "benchmarks/results/libero/episodes/task0.jsonl").read_text().splitlines()
                 if json.loads(x)["init"] == 0 and json.loads(x)["condition"] == "one"
@@ -166,8 +166,8 @@ def test_a_trace_without_link_poses_still_opens_and_says_why(tmp_path, server):
     assert viewer.nodes["meshes"] == {} and "no link poses" in viewer.no_meshes
     assert viewer.sliders["meshes"].value is False and viewer.sliders["meshes"].disabled
     viewer.set("chunk step", 0)
-    episode = Viewer(load_trace(LIBERO_TRACE), server)  # the committed trace predates link poses
-    assert episode.nodes["meshes"] == {} and "no link poses" in episode.no_meshes
+    episode = Viewer(load_trace(LIBERO_TRACE), server)  # the committed trace carries its link poses
+    assert "no link poses" not in episode.no_meshes and episode.pose_links
     bad = dict(trace.arrays, q_t__poses=trace.arrays["q_t__poses"][:3])
     with pytest.raises(ValueError, match=r"array q_t__poses has shape \(3, 7\); expected \[\.\.\., 11, 7\]"):
         save_trace(RunTrace(trace.meta, bad), tmp_path / "bad.npz")

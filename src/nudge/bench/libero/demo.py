@@ -38,16 +38,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--unguided", action="store_true", help="also run the policy alone on the same episode")
 
 
-def _obstacles(condition: str) -> str:
-    """``"one obstacle"``, ``"three obstacles"``, ``"no obstacle"``, ``"one moving obstacle"``."""
-    return {"none": "no obstacle", "one": "one obstacle", "three": "three obstacles",
-            "moving": "one moving obstacle"}.get(condition, f"{condition} obstacles")
-
-
 def run(args: argparse.Namespace) -> int:
     from . import require_libero
     from .env import TASKS
-    from .obstacles import CONDITIONS
+    from .obstacles import CONDITIONS, describe
 
     if not 0 <= args.task < len(TASKS):
         raise ValueError(f"--task must be 0..{len(TASKS) - 1}, got {args.task}")
@@ -74,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     t0 = time.perf_counter()
     task, policy = LiberoTask(args.task), load_pretrained()
-    print(f"task {args.task} ({TASKS[args.task]}), init state {args.init}, {_obstacles(args.condition)}; "
+    print(f"task {args.task} ({TASKS[args.task]}), init state {args.init}, {describe(args.condition)}; "
           f"built in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     planners = [Nudge(policy, rho, DEMO_KAPPA, action_scale=FITTED_SCALE, robot=task.robot)]
     if args.unguided:

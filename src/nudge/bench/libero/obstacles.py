@@ -45,6 +45,13 @@ import numpy as np
 
 N_SLOTS = 3
 CONDITIONS = {"none": 0, "one": 1, "three": 3, "moving": 1}
+
+
+def describe(condition: str) -> str:
+    """A condition in words: ``"one obstacle"``, ``"three obstacles"``, ``"no obstacle"``,
+    ``"one moving obstacle"`` (for titles and messages)."""
+    return {"none": "no obstacle", "one": "one obstacle", "three": "three obstacles",
+            "moving": "one moving obstacle"}.get(condition, f"{condition} obstacles")
 MOVING_AMPLITUDE = 0.15  # m, half the sweep
 MOVING_PERIOD = 8.0      # s, one full back-and-forth
 BODY_PREFIX = "nudge_obstacle"

@@ -116,6 +116,7 @@ def episode_trace(record: str | Path, task_index: int, init: int, condition: str
     from nudge.world import EmptyWorld, Sphere, Union
 
     from .env import LiberoTask
+    from .obstacles import describe
     from .methods import make_planner
     from .policy import load_pretrained
     from .rollout import run_episode
@@ -177,7 +178,7 @@ def episode_trace(record: str | Path, task_index: int, init: int, condition: str
     note = f"re-simulated: {said(resim)}" + ("" if matches else f"; the record: {said(recorded)} (see docs/viewer.md)"
                                              if matches is False else f" (cut at {max_steps} steps)")
     meta = {"kind": "episode", **rmeta, "d_safe": float(cfg.d_safe), "world": {"primitives": []},
-            "title": f"LIBERO-Object task {task_index}, init {init}, {condition} obstacle(s): {rec['method']}",
+            "title": f"LIBERO-Object task {task_index}, init {init}, {describe(condition)}: {rec['method']}",
             "note": note, "outcome": {"recorded": recorded, "resimulated": resim, "matches": matches},
             "record": {"file": f"episodes/task{task_index}.jsonl", "settings": settings},
             "T_world_base": T_world_base.tolist(), "exec_steps": int(cfg.exec_steps),
