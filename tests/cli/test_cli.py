@@ -35,7 +35,8 @@ def test_every_option_has_help_and_no_markup():
             assert "``" not in text and ":func:" not in text, f"{prog}: reStructuredText in help: {text!r}"
     assert {"nudge spherize", "nudge serve-esdf", "nudge robots", "nudge demo", "nudge bench sphere",
             "nudge bench sphere-demos", "nudge bench sphere-train", "nudge demo sphere", "nudge demo libero",
-            "nudge bench libero", "nudge bench libero-check", "nudge bench libero-fidelity", "nudge bench libero-video"} <= seen
+            "nudge bench libero", "nudge bench libero-check", "nudge bench libero-fidelity", "nudge bench libero-video",
+            "nudge bench libero-recovery"} <= seen
 
 
 @pytest.mark.parametrize("argv, prog, says", [

@@ -42,7 +42,8 @@ def _in_fresh_python(argv: list[str]) -> dict:
     (["--help"], 0), (["bench", "--help"], 0), (["demo", "--help"], 0), (["demo", "libero", "--help"], 0),
     (["bench", "sphere", "--help"], 0), (["bench", "libero-check", "--help"], 0),
     (["--bogus"], 2), (["bench", "sphere", "--bogus"], 2), (["demo", "--bogus"], 2), (["demo", "--episodes", "0"], 2),
-    (["bench", "libero", "--inits", "3-1"], 2),
+    (["bench", "libero", "--inits", "3-1"], 2), (["bench", "libero-recovery", "--displacements", "0.5"], 2),
+    (["bench", "libero-demos", "--dart", "-1"], 2),
 ])
 def test_help_and_argument_errors_never_import_torch(argv, rc):
     res = _in_fresh_python(argv)
@@ -61,7 +62,7 @@ def test_only_the_chosen_command_is_imported():
 def test_bench_help_lists_every_task_command_and_demo_each_demo():
     out = _in_fresh_python(["bench", "--help"])["out"]
     for name in ("sphere", "sphere-demos", "sphere-train", "libero", "libero-demos", "libero-train", "libero-check",
-                 "libero-fidelity", "libero-video"):
+                 "libero-fidelity", "libero-video", "libero-recovery"):
         assert re.search(rf"^\s+{name}\s", out, re.M), f"nudge bench --help does not list {name}"
     top = _in_fresh_python(["--help"])["out"]
     assert "sphere-manifold experiment" not in top and "LIBERO" in top

@@ -24,11 +24,15 @@ from nudge.bench.kit.ranges import parse_flag
 from .env import N_INITS, TASKS, TEST_INITS
 from .obstacles import CONDITIONS
 
-__all__ = ["COMMANDS", "DEMO", "METHOD_KEYS", "Bench", "Demos", "Train", "Check", "Fidelity", "Video", "int_ranges"]
+__all__ = ["COMMANDS", "DEMO", "METHOD_KEYS", "POLICY_NAMES", "Bench", "Demos", "Train", "Recovery", "Check",
+           "Fidelity", "Video", "int_ranges"]
 
 # the method keys of nudge bench libero (methods.METHODS, the registry; a test keeps the two equal)
 METHOD_KEYS = ("unguided", "omniguide", "rail", "nudge", "nudge-cal", "nudge-verifier", "nudge-verifier-esdf",
                "nudge-held")
+# the shipped policies' short names (policy.SHIPPED; a test keeps the two equal)
+POLICY_NAMES = ("default", "dart")
+RECOVERY_DIRECTIONS = ("up", "side")  # recovery.DIRECTIONS (a test keeps the two equal)
 _TEST = f"{TEST_INITS[0]}-{TEST_INITS[-1]}"  # "0-9"
 _INITS_NOTE = (f"each task has init states 0..{N_INITS - 1}: {_TEST} are the test episodes, "
                f"{TEST_INITS[-1] + 1}-{N_INITS - 1} the demonstrations' and calibration's")
@@ -62,7 +66,9 @@ class Bench:
     @staticmethod
     def add_arguments(p: argparse.ArgumentParser) -> None:
         p.add_argument("--out", type=Path, default=Path("out/libero"), help="output folder (default out/libero)")
-        p.add_argument("--policy", type=Path, default=None, help="checkpoint (default: the shipped one)")
+        p.add_argument("--policy", default=None,
+                       help="checkpoint: a file, or a shipped policy's name, 'default' or 'dart' (default: 'default', "
+                            "the policy the committed tables were made with)")
         p.add_argument("--tasks", default=f"0-{len(TASKS) - 1}",
                        help=f"task indices 0..{len(TASKS) - 1}, e.g. 0-9 or 0,3 (default 0-9)")
         p.add_argument("--inits", default=_TEST,
@@ -131,14 +137,30 @@ class Demos:
         p.add_argument("--variants", type=int, default=1,
                        help="demos per init state, each with its own draw (default 1)")
         p.add_argument("--seed", type=int, default=0, help="random seed of the expert's variation (default 0)")
+        p.add_argument("--dart", type=float, default=0.0, metavar="SIGMA",
+                       help="DART-style collection: std of an AR(1) disturbance on the executed position deltas "
+                            "(LIBERO units, about 1.2 cm per unit and step; e.g. 0.3), the expert labelling its clean "
+                            "action (default 0: none)")
+        p.add_argument("--dart-rho", type=float, default=0.8, help="the disturbance's AR(1) coefficient (default 0.8)")
+        p.add_argument("--pushes", type=float, default=0.0, metavar="P",
+                       help="probability per episode of one larger push (3-9 cm, up or sideways) during the carry "
+                            "(default 0)")
+        p.add_argument("--spread", default="default", choices=("default", "wide"),
+                       help="the expert's parameter ranges: default, or wide (carry heights, offsets, speeds, dwell)")
         p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     @staticmethod
     def run(args: argparse.Namespace) -> int:
+        import math
+
         from . import require_libero
         from .demos import demo_path, digest, generate, plan
 
+        for flag, v, lo, hi in (("--dart", args.dart, 0.0, 1.0), ("--dart-rho", args.dart_rho, 0.0, 0.999),
+                                ("--pushes", args.pushes, 0.0, 1.0)):
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"{flag} must be in [{lo:g}, {hi:g}], got {v!r}")
         check_count("--workers", args.workers)
         check_count("--variants", args.variants)
         tasks = _tasks("--tasks", args.tasks)
@@ -146,8 +168,11 @@ class Demos:
         plan(tasks, inits, args.variants)  # refuses test init states before anything is built
         check_writable("--out", args.out)
         require_libero()
+        from .expert import Collection
+
+        collection = Collection(dart=args.dart, dart_rho=args.dart_rho, pushes=args.pushes, spread=args.spread)
         summary = generate(args.out, tasks, inits, seed=args.seed, workers=args.workers, variants=args.variants,
-                           progress=not args.no_progress)
+                           progress=not args.no_progress, collection=collection)
         n_ok = n_fail = 0
         for name, s in summary.items():
             n_ok, n_fail = n_ok + s["ok"], n_fail + s["failed"]
@@ -209,6 +234,80 @@ class Train:
         readme = write_readme(args.out, policy.info, command)
         print(f"wrote {args.out}, {Path(args.out).with_suffix('.loss.png')}, {readme}")
         return 0
+
+
+class Recovery:
+    """``nudge bench libero-recovery``: success after a displacement at the start of the carry (:mod:`.recovery`)."""
+
+    @staticmethod
+    def add_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--policies", default=",".join(POLICY_NAMES),
+                       help=f"comma-separated checkpoints: files or shipped names ({', '.join(POLICY_NAMES)}); "
+                            f"default {','.join(POLICY_NAMES)}")
+        p.add_argument("--out", type=Path, default=Path("out/libero_recovery"),
+                       help="output folder: episodes/, recovery.json, recovery.md (default out/libero_recovery)")
+        p.add_argument("--tasks", default=f"0-{len(TASKS) - 1}", help=f"task indices 0..{len(TASKS) - 1} (default all)")
+        p.add_argument("--inits", default=_TEST, help=f"init states (default {_TEST}, the test episodes; {_INITS_NOTE})")
+        p.add_argument("--displacements", default="0.05,0.10",
+                       help="displacements in m, comma-separated, each in (0, 0.3] (default 0.05,0.10)")
+        p.add_argument("--directions", default=",".join(RECOVERY_DIRECTIONS),
+                       help=f"comma-separated: up (+z), side (horizontal, left of the way to the basket); "
+                            f"default {','.join(RECOVERY_DIRECTIONS)}")
+        p.add_argument("--noise-seed", type=int, default=0, help="sampler-noise seed (default 0, the benchmark's)")
+        p.add_argument("--max-steps", type=int, default=280, help="control steps per episode (default 280, LIBERO's)")
+        p.add_argument("--exec-steps", type=int, default=5, help="actions executed per chunk of 10 (default 5)")
+        p.add_argument("--workers", type=int, default=1, help="local processes, each running whole tasks (default 1)")
+        p.add_argument("--threads", type=int, default=1, help="torch CPU threads per process (default 1)")
+
+    @staticmethod
+    def config(args: argparse.Namespace):
+        """The checked :class:`.recovery.RecoveryConfig` fields of the parsed flags (a dict; torch-free)."""
+        import math
+
+        policies = [p.strip() for p in str(args.policies).split(",") if p.strip()]
+        if not policies:
+            raise ValueError(f"--policies {args.policies!r}: give at least one of {', '.join(POLICY_NAMES)} or a file")
+        for pol in policies:
+            if pol not in POLICY_NAMES and not Path(pol).is_file():
+                raise ValueError(f"--policies: {pol!r} is neither a shipped policy ({', '.join(POLICY_NAMES)}) "
+                                 f"nor a checkpoint file")
+        if len(set(policies)) != len(policies):
+            raise ValueError(f"--policies {args.policies!r}: a policy is named twice")
+        disp = []
+        for part in str(args.displacements).split(","):
+            try:
+                v = float(part)
+            except ValueError:
+                raise ValueError(f"--displacements {args.displacements!r}: {part.strip()!r} is not a number (m)") from None
+            if not (math.isfinite(v) and 0 < v <= 0.3):
+                raise ValueError(f"--displacements: each must be in (0, 0.3] m, got {v!r}")
+            disp.append(v)
+        dirs = [d.strip() for d in str(args.directions).split(",") if d.strip()]
+        bad = [d for d in dirs if d not in RECOVERY_DIRECTIONS]
+        if bad or not dirs:
+            raise ValueError(f"--directions {args.directions!r}: valid are {', '.join(RECOVERY_DIRECTIONS)}")
+        check_count("--max-steps", args.max_steps)
+        check_count("--exec-steps", args.exec_steps, 1, 10)
+        check_count("--workers", args.workers)
+        check_count("--threads", args.threads)
+        return dict(out=Path(args.out), policies=tuple(policies),
+                    tasks=tuple(int_ranges("--tasks", args.tasks, 0, len(TASKS) - 1, "the task indices")),
+                    inits=tuple(int_ranges("--inits", args.inits, 0, N_INITS - 1, "the init states")),
+                    displacements=tuple(disp), directions=tuple(dirs), noise_seed=int(args.noise_seed),
+                    max_steps=int(args.max_steps), exec_steps=int(args.exec_steps), workers=int(args.workers),
+                    threads=int(args.threads))
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        import sys
+
+        fields = Recovery.config(args)
+        check_writable("--out", args.out)
+        from . import require_libero
+        from .recovery import RecoveryConfig, run
+
+        require_libero()
+        return run(RecoveryConfig(**fields), command="nudge bench libero-recovery " + " ".join(sys.argv[3:]))
 
 
 class Check:
@@ -304,6 +403,8 @@ COMMANDS = (
                             "(LIBERO's HDF5 layout; resumable)", "nudge.bench.libero.cli:Demos"),
     Command("libero-train", "train the LIBERO-Object flow-matching policy on the demonstrations",
             "nudge.bench.libero.cli:Train"),
+    Command("libero-recovery", "obstacle-free success after a 5 / 10 cm displacement (up, sideways) at the start "
+                               "of the carry, per policy: JSON and a table", "nudge.bench.libero.cli:Recovery"),
     Command("libero-check", "where a step's time goes, FK and the ESDF against the simulator, the conditions' "
                             "pictures (docs/libero.md)", "nudge.bench.libero.cli:Check"),
     Command("libero-fidelity", "the OSC controller's response to an action and the EEF decoder's fidelity "

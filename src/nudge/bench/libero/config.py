@@ -80,7 +80,7 @@ class RunConfig:
 
     #: output folder: ``episodes/task<k>.jsonl``, ``kappa.json``, ``rho.json``, ``libero.json``, ``libero.md``
     out: Path = Path("out/libero")
-    #: policy checkpoint; ``None`` is the shipped one (:func:`~.policy.load_pretrained`)
+    #: policy checkpoint: a file or a shipped policy's short name (:data:`~.policy.SHIPPED`); ``None`` is ``default``
     policy: str | None = None
     #: LIBERO-Object task indices (0-9)
     tasks: tuple[int, ...] = tuple(range(10))

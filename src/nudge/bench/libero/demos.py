@@ -37,6 +37,13 @@ listed in the ``data`` attribute ``nudge_failed`` (JSON) so a resumed run skips 
 Per-episode wall times go to ``<out>/timings.jsonl`` (not into the HDF5 files, whose
 content is a function of the seed alone: :func:`digest`).
 
+**DART-style collection** (:class:`~.expert.Collection`, ``--dart``, ``--pushes``,
+``--spread``): ``actions`` are then the expert's clean labels and
+``nudge_executed_actions [T, 7]`` what was executed; the collection is recorded as the
+JSON attribute ``nudge_collection`` of ``data`` and of every demo, and each demo's push
+steps in ``nudge_pushed``. A folder holds one collection: resuming with other settings is
+refused. The default collection writes none of these, so its files are what they were.
+
 Regenerate with::
 
     nudge bench libero-demos --out data/libero_demos --workers 2
@@ -57,7 +64,8 @@ import numpy as np
 from .env import N_INITS, TASKS, is_test_init, task_index, train_inits
 
 __all__ = ["demo_key", "demo_path", "Job", "plan", "generate", "write_episode", "read_demo", "digest",
-           "portable_xml", "local_xml", "episode_arrays", "done_keys", "use_task",
+           "portable_xml", "local_xml", "episode_arrays", "done_keys", "use_task", "collection_attrs",
+           "folder_collection",
            "LIBERO_OBS_KEYS", "EXTRA_OBS_KEYS"]
 
 LIBERO_OBS_KEYS = ("gripper_states", "joint_states", "ee_states", "ee_pos", "ee_ori")
@@ -165,7 +173,8 @@ def _file_attrs(task) -> dict:
 
 
 def episode_arrays(ep, target: str, basket: str) -> dict:
-    """An :class:`~.expert.Episode` as LIBERO's per-demo arrays (module doc)."""
+    """An :class:`~.expert.Episode` as LIBERO's per-demo arrays (module doc; a DART
+    episode adds ``nudge_executed_actions``)."""
     o = ep.obs
     T = len(ep.actions)
     ee_pos, ee_quat = o["robot0_eef_pos"], o["robot0_eef_quat"]
@@ -176,10 +185,13 @@ def episode_arrays(ep, target: str, basket: str) -> dict:
            "ee_states": np.hstack([ee_pos, ee_ori]), "ee_pos": ee_pos, "ee_ori": ee_ori, "ee_quat": ee_quat,
            "target_pos": o[f"{target}_pos"], "target_quat": o[f"{target}_quat"],
            "basket_pos": o[f"{basket}_pos"], "basket_quat": o[f"{basket}_quat"]}
-    return {"actions": np.asarray(ep.actions, dtype=np.float64), "states": np.asarray(ep.states, dtype=np.float64),
-            "robot_states": np.hstack([o["robot0_gripper_qpos"], ee_pos, ee_quat]).astype(np.float64),
-            "rewards": last.copy(), "dones": last.copy(),
-            "obs": {k: np.asarray(v, dtype=np.float64) for k, v in obs.items()}}
+    out = {"actions": np.asarray(ep.actions, dtype=np.float64), "states": np.asarray(ep.states, dtype=np.float64),
+           "robot_states": np.hstack([o["robot0_gripper_qpos"], ee_pos, ee_quat]).astype(np.float64),
+           "rewards": last.copy(), "dones": last.copy(),
+           "obs": {k: np.asarray(v, dtype=np.float64) for k, v in obs.items()}}
+    if ep.executed is not None:
+        out["nudge_executed_actions"] = np.asarray(ep.executed, dtype=np.float64)
+    return out
 
 
 def write_episode(path: str | Path, key: str, arrays: dict, attrs: dict, file_attrs: dict) -> None:
@@ -194,8 +206,9 @@ def write_episode(path: str | Path, key: str, arrays: dict, attrs: dict, file_at
         if key in data:
             del data[key]
         g = data.create_group(key)
-        for k in ("actions", "states", "robot_states", "rewards", "dones"):
-            g.create_dataset(k, data=arrays[k])
+        for k in ("actions", "states", "robot_states", "rewards", "dones", "nudge_executed_actions"):
+            if k in arrays:
+                g.create_dataset(k, data=arrays[k])
         og = g.create_group("obs")
         for k, v in arrays["obs"].items():
             og.create_dataset(k, data=v)
@@ -258,7 +271,8 @@ def read_demo(path: str | Path, key: str) -> dict:
 
     with h5py.File(path, "r") as f:
         g = f["data"][key]
-        out = {k: g[k][()] for k in ("actions", "states", "robot_states", "rewards", "dones")}
+        out = {k: g[k][()] for k in ("actions", "states", "robot_states", "rewards", "dones",
+                                     "nudge_executed_actions") if k in g}
         out["obs"] = {k: g["obs"][k][()] for k in g["obs"]}
         out["attrs"] = dict(g.attrs)
     return out
@@ -341,17 +355,42 @@ def _get_task(index: int):
     return _TASK
 
 
-def run_job(job: Job, seed: int) -> dict:
-    """Roll out one job (in whichever process runs it); returns what the writer needs."""
+def collection_attrs(collection) -> dict:
+    """The attributes a collection adds (module doc): none for the default one."""
+    return {} if collection.is_default else {"nudge_collection": json.dumps(collection.to_dict(), sort_keys=True)}
+
+
+def folder_collection(out: str | Path, tasks) -> dict | None:
+    """The collection recorded in the demo files of ``out`` for ``tasks`` (the default's
+    ``{}``), or None where no file exists yet; a folder holding two is an error."""
+    import h5py
+
+    seen = {}
+    for t in tasks:
+        path = demo_path(out, t)
+        if path.exists():
+            with h5py.File(path, "r") as f:
+                attrs = f["data"].attrs if "data" in f else {}
+                seen[path.name] = json.loads(attrs["nudge_collection"]) if "nudge_collection" in attrs else {}
+    kinds = {json.dumps(v, sort_keys=True) for v in seen.values()}
+    if len(kinds) > 1:
+        raise ValueError(f"{out} holds demonstrations of different collections: {seen}")
+    return next(iter(seen.values())) if seen else None
+
+
+def run_job(job: Job, seed: int, collection=None) -> dict:
+    """Roll out one job (in whichever process runs it); returns what the writer needs.
+    ``collection``: an :class:`~.expert.Collection` (default: the plain expert)."""
     import warnings
 
-    from .expert import SETTLE_STEPS, run_expert
+    from .expert import SETTLE_STEPS, Collection, run_expert
 
     warnings.filterwarnings("ignore")
+    collection = Collection() if collection is None else collection
     t0 = time.perf_counter()
     task = _get_task(job.task)
     build = time.perf_counter() - t0
-    ep = run_expert(task, job.init, seed=seed, variant=job.variant)
+    ep = run_expert(task, job.init, seed=seed, variant=job.variant, collection=collection)
     out = {"job": job, "success": ep.success, "steps": len(ep), "seconds": ep.seconds, "build": build,
            "retries": ep.retries, "phases": ep.phases}
     if ep.success:
@@ -359,25 +398,35 @@ def run_job(job: Job, seed: int) -> dict:
         out["attrs"] = {"model_file": model_xml(task), "init_state": ep.states[0],
                         "nudge_init_index": job.init, "nudge_variant": job.variant, "nudge_seed": int(seed),
                         "nudge_settle_steps": SETTLE_STEPS, "nudge_retries": ep.retries,
-                        "nudge_expert_params": json.dumps(ep.params_dict(), sort_keys=True)}
-        out["file_attrs"] = _file_attrs(task)
-    else:
-        out["file_attrs"] = _file_attrs(task)
+                        "nudge_expert_params": json.dumps(ep.params_dict(), sort_keys=True),
+                        **collection_attrs(collection)}
+        if collection.disturbed:
+            out["attrs"]["nudge_pushed"] = json.dumps(ep.pushed)
+    out["file_attrs"] = {**_file_attrs(task), **collection_attrs(collection)}
     return out
 
 
 def generate(out: str | Path, tasks=None, inits=None, seed: int = 0, workers: int = 1, variants: int = 1,
-             progress: bool = True, log=print) -> dict:
+             progress: bool = True, log=print, collection=None) -> dict:
     """Generate (or resume) the demos of ``plan(tasks, inits, variants)`` under ``out``.
 
     Episodes already written (or recorded as failed) are skipped. ``workers > 1`` runs
     episodes in that many processes (each builds a task's env once, ~20 s, and keeps it).
-    Returns a summary: per task ``{"ok", "failed", "skipped", "steps", "seconds"}``.
+    ``collection`` (:class:`~.expert.Collection`, default the plain expert) must match
+    what ``out`` already holds. Returns a summary: per task ``{"ok", "failed", "skipped",
+    "steps", "seconds"}``.
     """
     from tqdm import tqdm
 
+    from .expert import Collection
+
     out = Path(out)
+    collection = Collection() if collection is None else collection
     jobs = plan(tasks, inits, variants)
+    have = folder_collection(out, sorted({j.task for j in jobs}))
+    if have is not None and have != (collection.to_dict() if not collection.is_default else {}):
+        raise ValueError(f"{out} holds demonstrations collected with {have or 'the default collection'}, "
+                         f"not {collection.to_dict()}: use another --out")
     todo = []
     summary = {TASKS[t]: {"ok": 0, "failed": 0, "skipped": 0, "steps": [], "seconds": []}
                for t in sorted({j.task for j in jobs})}
@@ -414,14 +463,14 @@ def generate(out: str | Path, tasks=None, inits=None, seed: int = 0, workers: in
     if workers <= 1:
         _worker_init()
         for j in todo:
-            consume(run_job(j, seed))
+            consume(run_job(j, seed, collection))
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
         # the writer consumes in the canonical order, so a fresh run writes the same file layout
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init) as ex:
-            futs = [ex.submit(run_job, j, seed) for j in todo]
+            futs = [ex.submit(run_job, j, seed, collection) for j in todo]
             for fu in futs:
                 consume(fu.result())
     bar.close()

@@ -25,6 +25,22 @@ with the hand) goes back to ``hover`` (at most :data:`MAX_RETRIES` times).
 basket offsets, heights, gain, speed limit, noise, dwell times) from
 ``numpy.random.default_rng([seed, task, init, variant])``; the noise sequence comes from the same
 generator. Given (seed, task, init, variant) an episode is deterministic (see :func:`run_expert`).
+``spread="wide"`` (:func:`draw_params_wide`) widens every range (carry heights, approach and
+release offsets, speeds, dwell).
+
+**DART-style collection** (:class:`Collection`): disturbances are injected into the
+*executed* actions while the expert labels the clean corrective action it would command
+from the disturbed state (the recorded ``actions`` are the labels; the executed ones are
+kept beside them). The disturbance is an AR(1) process on the position deltas (std
+``dart`` in LIBERO's normalized units, coefficient ``dart_rho``: at the controller's
+gain of about 1.2 cm per unit and step, ``dart = 0.3`` drifts the hand by 1-3 cm over a
+few steps before the expert pulls it back) plus, with probability ``pushes`` per episode,
+one larger push during the carry: a few steps of a full-scale delta up (+z) or sideways
+(horizontal, random direction), 3-9 cm. Its generator is
+``default_rng([seed, task, init, variant, 1])``, separate from the expert's own, so a
+collection without disturbances draws exactly what it drew before. With a disturbance the
+label is the expert's noise-free action and its own AR(1) noise is executed with the
+disturbance.
 
 Example::
 
@@ -41,8 +57,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
-__all__ = ["ExpertParams", "ScriptedExpert", "Episode", "draw_params", "run_expert", "object_geometry",
-           "PHASES", "MAX_STEPS", "MAX_RETRIES"]
+__all__ = ["ExpertParams", "ScriptedExpert", "Episode", "Collection", "Disturbance", "SPREADS", "draw_params",
+           "draw_params_wide", "run_expert", "object_geometry", "PHASES", "MAX_STEPS", "MAX_RETRIES"]
 
 PHASES = ("hover", "descend", "grasp", "lift", "carry", "lower", "release")
 MAX_STEPS = 400
@@ -97,6 +113,105 @@ def draw_params(rng: np.random.Generator) -> ExpertParams:
         grasp_steps=int(rng.integers(10, 16)),
         release_steps=int(rng.integers(8, 14)),
     )
+
+
+def draw_params_wide(rng: np.random.Generator) -> ExpertParams:
+    """A wider spread than :func:`draw_params`: carry heights (the held object 2-16 cm over
+    the basket's rim), hover heights, approach (up to 4 cm) and basket (+-3 cm) offsets,
+    release heights, gains and speed limits (0.5-1.0), dwell times."""
+    u = rng.uniform
+    ang = u(0, 2 * np.pi)
+    r = u(0.0, 0.04)
+    return ExpertParams(
+        approach_offset=(float(r * np.cos(ang)), float(r * np.sin(ang))),
+        grasp_offset=(float(u(-0.005, 0.005)), float(u(-0.004, 0.004))),
+        hover_height=float(u(0.04, 0.14)),
+        grasp_depth=float(u(0.025, 0.045)),
+        carry_margin=float(u(0.02, 0.16)),
+        basket_offset=(float(u(-0.03, 0.03)), float(u(-0.03, 0.03))),
+        release_gap=float(u(0.03, 0.09)),
+        gain=float(u(10.0, 30.0)),
+        vmax=float(u(0.5, 1.0)),
+        noise=float(u(0.0, 0.08)),
+        noise_rho=float(u(0.5, 0.9)),
+        grasp_steps=int(rng.integers(8, 20)),
+        release_steps=int(rng.integers(6, 18)),
+    )
+
+
+#: the expert's parameter spreads (``--spread``): name -> draw
+SPREADS = {"default": draw_params, "wide": draw_params_wide}
+
+
+@dataclass(frozen=True)
+class Collection:
+    """How demonstrations are collected (module doc, "DART-style collection").
+
+    ``dart``: std of the AR(1) disturbance on the executed position deltas (LIBERO units,
+    0 = none); ``dart_rho``: its coefficient; ``pushes``: probability of one larger push
+    during the carry per episode; ``spread``: a key of :data:`SPREADS`. The default is
+    today's collection (no disturbance, the default spread)."""
+
+    dart: float = 0.0
+    dart_rho: float = 0.8
+    pushes: float = 0.0
+    spread: str = "default"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.dart) and 0.0 <= self.dart <= 1.0):
+            raise ValueError(f"dart (the disturbance's std in LIBERO units) must be in [0, 1], got {self.dart!r}")
+        if not (np.isfinite(self.dart_rho) and 0.0 <= self.dart_rho < 1.0):
+            raise ValueError(f"dart_rho must be in [0, 1), got {self.dart_rho!r}")
+        if not (np.isfinite(self.pushes) and 0.0 <= self.pushes <= 1.0):
+            raise ValueError(f"pushes (a probability per episode) must be in [0, 1], got {self.pushes!r}")
+        if self.spread not in SPREADS:
+            raise ValueError(f"spread must be one of {', '.join(SPREADS)}, got {self.spread!r}")
+
+    @property
+    def disturbed(self) -> bool:
+        return self.dart > 0 or self.pushes > 0
+
+    @property
+    def is_default(self) -> bool:
+        return self == Collection()
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class Disturbance:
+    """The executed-action disturbance of one DART episode (module doc); ``rng`` its own generator.
+
+    :meth:`__call__` ``(phase, eef [3]) -> [3]`` is added to the executed position deltas
+    of each step. The push (if the episode draws one) starts 0-8 steps into the carry phase
+    (``lift`` or ``carry``) and lasts 3-7 steps at full scale: up, or sideways in a random
+    horizontal direction."""
+
+    def __init__(self, c: Collection, rng: np.random.Generator) -> None:
+        self.c, self.rng = c, rng
+        self.state = np.zeros(3)
+        self.push_dir = None
+        if c.pushes > 0 and rng.uniform() < c.pushes:
+            if rng.uniform() < 0.4:
+                self.push_dir = np.array([0.0, 0.0, 1.0])
+            else:
+                a = rng.uniform(0, 2 * np.pi)
+                self.push_dir = np.array([np.cos(a), np.sin(a), 0.0])
+            self.push_delay, self.push_len = int(rng.integers(0, 9)), int(rng.integers(3, 8))
+        self.carry_t = 0
+        self.pushed = []  # the steps of the push
+
+    def __call__(self, phase: str, step: int) -> np.ndarray:
+        c = self.c
+        self.state = c.dart_rho * self.state + np.sqrt(1 - c.dart_rho ** 2) * c.dart * self.rng.standard_normal(3)
+        d = self.state.copy()
+        if self.push_dir is not None and phase in ("lift", "carry"):
+            k = self.carry_t - self.push_delay
+            self.carry_t += 1
+            if 0 <= k < self.push_len:
+                self.pushed.append(step)
+                return self.push_dir.copy()  # the push replaces the noise: a full-scale delta
+        return d
 
 
 # --------------------------------------------------------------------------- geometry
@@ -254,6 +369,7 @@ class ScriptedExpert:
     def _goto(self, eef, goal) -> np.ndarray:
         p = self.p
         self.noise = p.noise_rho * self.noise + np.sqrt(1 - p.noise_rho ** 2) * p.noise * self.rng.standard_normal(3)
+        self.clean_pos = np.clip(p.gain * (goal - eef), -p.vmax, p.vmax)  # the label of a DART episode
         return np.clip(p.gain * (goal - eef) + self.noise, -p.vmax, p.vmax)
 
     def _set(self, phase: str) -> None:
@@ -330,6 +446,8 @@ class ScriptedExpert:
         a[:3] = self._goto(eef, goal)
         a[3:6] = np.clip(3.0 * rotation_log(self.R_goal @ R.T), -0.5, 0.5)
         a[6] = grip
+        self.clean = a.copy()
+        self.clean[:3] = self.clean_pos
         return a
 
     def start(self, obs: dict) -> None:
@@ -356,6 +474,8 @@ class Episode:
     retries: int
     phases: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    executed: np.ndarray | None = None  # [T, 7] the executed actions of a DART episode (None: = actions)
+    pushed: list[int] = field(default_factory=list)  # the steps of its push
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -394,19 +514,24 @@ def reset_episode(task, init_index: int) -> dict:
 
 def run_expert(task, init_index: int, seed: int = 0, variant: int = 0, max_steps: int = MAX_STEPS,
                params: ExpertParams | None = None, extra_steps: int = 0, record: bool = True,
-               step_hook=None) -> Episode:
+               step_hook=None, collection: Collection = Collection()) -> Episode:
     """Roll the expert out on ``task`` (a :class:`~nudge.bench.libero.env.LiberoTask`) from
     init state ``init_index``, after :data:`SETTLE_STEPS` no-op steps (not recorded); stops at LIBERO's success (after ``extra_steps`` more) or at
     ``max_steps``. Parameters and noise come from ``default_rng([seed, task, init, variant])``
     (``params`` replaces the drawn parameters; the noise still comes from that generator).
     ``step_hook(task, t, action, obs)``, if given, is called after every recorded step
-    with the observation after it."""
+    with the observation after it (``action`` the executed one). ``collection`` sets the
+    parameter spread and the DART disturbance (module doc; its generator is
+    ``default_rng([seed, task, init, variant, 1])``); the default is the plain expert."""
     import time
 
     t0 = time.perf_counter()
     rng = np.random.default_rng([int(seed), int(task.index), int(init_index), int(variant)])
-    drawn = draw_params(rng)
+    drawn = SPREADS[collection.spread](rng)
     params = drawn if params is None else params
+    disturb = (Disturbance(collection, np.random.default_rng([int(seed), int(task.index), int(init_index),
+                                                               int(variant), 1]))
+               if collection.disturbed else None)
     obs = reset_episode(task, init_index)
     for _ in range(SETTLE_STEPS):
         obs, _, _, _ = task.env.step(np.asarray(NOOP))
@@ -417,7 +542,7 @@ def run_expert(task, init_index: int, seed: int = 0, variant: int = 0, max_steps
     expert.R_goal = _rotz(expert.yaw) @ expert.R0
     expert.start(obs)
     sim = task.env.env.sim
-    acts, states, obs_log = [], [], {k: [] for k in obs} if record else {}
+    acts, executed, states, obs_log = [], [], [], {k: [] for k in obs} if record else {}
     success, after = False, 0
     for _ in range(int(max_steps)):
         a = expert.act(obs)
@@ -425,7 +550,13 @@ def run_expert(task, init_index: int, seed: int = 0, variant: int = 0, max_steps
             states.append(sim.get_state().flatten())
             for k, v in obs.items():
                 obs_log[k].append(np.asarray(v))
-        acts.append(a)
+        if disturb is not None:  # DART: record the clean label, execute the disturbed action
+            label, a = expert.clean, a.copy()
+            a[:3] = np.clip(a[:3] + disturb(expert.phase, len(acts)), -1.0, 1.0)
+            acts.append(label)
+            executed.append(a)
+        else:
+            acts.append(a)
         obs, _, _, _ = task.env.step(a)
         if step_hook is not None:
             step_hook(task, len(acts) - 1, a, obs)
@@ -437,4 +568,6 @@ def run_expert(task, init_index: int, seed: int = 0, variant: int = 0, max_steps
     return Episode(int(task.index), int(init_index), int(seed), params, np.asarray(acts),
                    np.asarray(states) if record else np.zeros((0,)),
                    {k: np.stack(v) for k, v in obs_log.items()} if record else {}, success, expert.retries,
-                   expert.log, time.perf_counter() - t0)
+                   expert.log, time.perf_counter() - t0,
+                   np.asarray(executed) if disturb is not None else None,
+                   list(disturb.pushed) if disturb is not None else [])

@@ -49,7 +49,7 @@ from ..kit.checkpoint import load_checkpoint, save_checkpoint
 from ..kit.denoiser import ChunkDenoiser
 
 __all__ = ["LiberoPolicy", "state_vector", "STATE_DIM", "HORIZON", "ACTION_DIM", "NUM_STEPS", "NOMINAL_SCALE", "FITTED_SCALE",
-           "PRETRAINED", "pretrained_path", "load_pretrained"]
+           "PRETRAINED", "SHIPPED", "pretrained_path", "load_pretrained", "policy_path", "load_policy"]
 
 HORIZON = 10
 ACTION_DIM = 7
@@ -62,6 +62,9 @@ NOMINAL_SCALE = (0.05, 0.05, 0.05, 0.5, 0.5, 0.5)
 # 0.106 / 0.081 / 0.097 rad; contact-free steps of random and expert rollouts, docs/libero.md)
 FITTED_SCALE = (0.00978, 0.01196, 0.01138, 0.1062, 0.0806, 0.0971)
 PRETRAINED = "libero_policy.safetensors"
+#: the shipped checkpoints by short name (``--policy NAME``; each has a provenance README in assets/):
+#: ``default`` the benchmark's (150 plain scripted demos), ``dart`` trained on DART-style demos
+SHIPPED = {"default": PRETRAINED, "dart": "libero_policy_dart.safetensors"}
 MIN_ACTION_RANGE = 0.05  # a min-max range below this (a nearly constant dim) is widened to it
 T_EMBED = 1000.0  # flow time t in [0, 1] -> the denoiser's sinusoidal embedding input
 CONVENTION = "flow pi0: x_t = t noise + (1 - t) A0, K = 10"  # stored with the checkpoint
@@ -219,3 +222,20 @@ def pretrained_path() -> Path:
 def load_pretrained() -> LiberoPolicy:
     """The shipped checkpoint (``assets/libero_policy.safetensors``; its README says how it was made)."""
     return LiberoPolicy.load(pretrained_path())
+
+
+def policy_path(policy: str | Path | None = None) -> Path:
+    """A checkpoint's path from a short name of :data:`SHIPPED` (``None``: ``default``) or a
+    file path. Raises ``FileNotFoundError`` naming it (and the short names) when missing."""
+    name = "default" if policy is None else str(policy)
+    path = (Path(str(resources.files("nudge.bench.libero") / "assets" / SHIPPED[name])) if name in SHIPPED
+            else Path(name))
+    if not path.is_file():
+        raise FileNotFoundError(f"--policy {name!r}: no checkpoint at {path} (give a file or one of the shipped "
+                                f"policies: {', '.join(SHIPPED)}; train one with `nudge bench libero-train`)")
+    return path
+
+
+def load_policy(policy: str | Path | None = None) -> LiberoPolicy:
+    """:meth:`LiberoPolicy.load` of :func:`policy_path` ``(policy)``."""
+    return LiberoPolicy.load(policy_path(policy))

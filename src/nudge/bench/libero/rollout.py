@@ -80,10 +80,13 @@ class EpisodeRecord:
 
 def run_episode(task, planner: Planner, policy: LiberoPolicy, init: int, condition: str = "none", seed: int = 0,
                 noise_seed_: int = 0, max_steps: int = MAX_STEPS, exec_steps: int = EXEC_STEPS,
-                on_replan=None, on_step=None) -> EpisodeRecord:
+                on_replan=None, on_step=None, perturbation=None) -> EpisodeRecord:
     """Run one closed-loop episode (module doc). ``on_replan(task, state, chunk)`` is
     called with every planned chunk (calibration uses it), ``on_step(task, step, info)``
-    after every control step (the videos use it).
+    after every control step (the videos use it). ``perturbation(task, obs) ->
+    action [7] | None`` (the recovery test's, :mod:`.recovery`) is asked before every
+    control step: an action it returns runs instead of the policy's, and the policy
+    replans at the first step it returns None again.
 
     The record's ``end`` is ``"success"``, ``"time limit"`` or ``"frozen"`` (the planner
     set ``stop``: a filter that rejected too many chunks in a row); ``fallback_steps``
@@ -103,8 +106,13 @@ def run_episode(task, planner: Planner, policy: LiberoPolicy, init: int, conditi
     gen = torch.Generator().manual_seed(noise_seed(noise_seed_, task.index, init))
     success, contact_steps, first_contact, replans, plan_s, step_s = False, 0, None, 0, 0.0, 0.0
     step, chunk, fallback, fallback_steps, end = 0, None, False, 0, "time limit"
+    k = 0  # the executed steps of the current chunk
     while step < max_steps:
-        if step % exec_steps == 0:
+        pushed = None if perturbation is None else perturbation(task, obs)
+        if pushed is not None:
+            action, k = np.asarray(pushed), 0  # the policy replans once the push is over
+        elif k % exec_steps == 0:
+            k = 0
             if getattr(planner, "stop", False):
                 end = "frozen"
                 break
@@ -117,11 +125,14 @@ def run_episode(task, planner: Planner, policy: LiberoPolicy, init: int, conditi
             replans += 1
             if on_replan is not None:
                 on_replan(task, state, chunk)
+        if pushed is None:
+            action = chunk[k]
+            k += 1
         t0 = time.perf_counter()
-        obs, _, _, info = task.step(chunk[step % exec_steps])
+        obs, _, _, info = task.step(action)
         step_s += time.perf_counter() - t0
         step += 1
-        fallback_steps += int(fallback)
+        fallback_steps += int(fallback and pushed is None)
         if info["contact"].any:
             contact_steps += 1
             if first_contact is None:

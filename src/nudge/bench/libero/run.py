@@ -84,12 +84,12 @@ def worker_setup(config: RunConfig, task_index: int):
 
     import torch
 
-    from .policy import LiberoPolicy, load_pretrained
+    from .policy import load_policy
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     torch.set_num_threads(int(config.threads))
     warnings.filterwarnings("ignore")
-    return _task(task_index), (LiberoPolicy.load(config.policy) if config.policy else load_pretrained())
+    return _task(task_index), load_policy(config.policy)
 
 
 def episodes_job(config: RunConfig, task_index: int, todo: list, path: str | None = None) -> int:
@@ -269,9 +269,9 @@ def _result(args: argparse.Namespace, config: RunConfig, methods: list[str], sum
             seconds: float, **sources) -> dict:
     """What ``<out>/libero.json`` holds: the command, machine, policy, settings, calibration
     sources, the summary and every record."""
-    from .policy import LiberoPolicy, pretrained_path
+    from .policy import LiberoPolicy, policy_path
 
-    pol_path = config.policy or str(pretrained_path())
+    pol_path = policy_path(config.policy)
     info = LiberoPolicy.load(pol_path).info
     return {"command": _command(args), "machine": machine_info(), "quick": config.quick,
             "policy": f"{Path(pol_path).name} ({info.get('num_demos', '?')} demos, {info.get('steps_done', '?')} steps)",
@@ -287,13 +287,11 @@ def _result(args: argparse.Namespace, config: RunConfig, methods: list[str], sum
 def run(args: argparse.Namespace) -> int:
     from . import calibration, require_libero
     from .methods import get_method
-    from .policy import pretrained_path
+    from .policy import policy_path
 
     config = RunConfig.from_args(args)
     require_libero()
-    if config.policy is None and not pretrained_path().exists():
-        raise FileNotFoundError(f"no shipped LIBERO policy at {pretrained_path()}; pass --policy "
-                                f"(train one with `nudge bench libero-train`)")
+    policy_path(config.policy)  # a missing checkpoint is one line, before any episode
     if config.quick:
         print(QUICK_NOTE, file=sys.stderr)
     cells = config.cells()
