@@ -76,3 +76,12 @@ def test_a_push_up_displaces_the_held_object_and_the_policy_takes_over():
     assert 0.03 <= rec["displaced_end"] <= rec["displaced"]  # it moved the held object up; the overshoot after
     assert rec["push_step"] > 10 and rec["steps"] > rec["push_step"] + rec["push_steps"]  # the policy ran on after it
     assert not base["pushed"] and base["direction"] == "none"
+
+
+def test_an_unknown_policy_names_the_shipped_ones(tmp_path):
+    pytest.importorskip("torch")
+    from nudge.bench.libero.policy import policy_path, pretrained_path
+
+    with pytest.raises(FileNotFoundError, match="'nope'.*default, dart"):
+        policy_path("nope")
+    assert policy_path(None) == policy_path("default") == pretrained_path()
