@@ -6,8 +6,9 @@ policy that cannot recover from such a detour cannot profit from guidance, which
 exactly these detours. Per episode (:func:`run_pushed`)::
 
     the benchmark's unguided episode (rollout.run_episode: 10 settling steps, replans every 5 steps)
-    at the first control step the object is lifted (:class:`Push`: in the hand, 3 cm above
-    its settled height) the policy is interrupted:
+    at the first control step of the carry (:class:`Push`: the object in the hand, at least
+    3 cm above its settled height, and the lift over: the hand rose less than 3 mm in the
+    last step, or moved more than twice as far sideways) the policy is interrupted:
         a full-scale OSC delta along the direction, the gripper closed, until the grip site
         has moved the displacement (the controller's lag included: it stops when the
         motion so far plus 1.5 x the last step's reaches it)
@@ -45,11 +46,12 @@ import numpy as np
 from ..kit.executor import Executor, Progress, jsonl_counter
 from ..kit.report import machine_info, markdown_table
 
-__all__ = ["DIRECTIONS", "LIFT", "BARS", "Push", "RecoveryConfig", "cells", "run_pushed", "recovery_job",
+__all__ = ["DIRECTIONS", "LIFT", "LIFT_DONE", "BARS", "Push", "RecoveryConfig", "cells", "run_pushed", "recovery_job",
            "summarize", "run"]
 
 DIRECTIONS = ("up", "side")
-LIFT = 0.03  # the object this far above its settled height, in the hand: the carry has begun
+LIFT = 0.03  # the object at least this far above its settled height, in the hand ...
+LIFT_DONE = 0.003  # ... and the hand rising less than this per control step (or moving mostly sideways): the carry
 HELD_FINGERS = 0.008  # the fingers stopped at least this far apart: something is between them
 HELD_REACH = 0.10  # the object's origin within this distance of the grip site
 LAG = 1.5  # the controller keeps moving about alpha / (1 - alpha) ~ 1.5 steps' worth after the command stops
@@ -80,7 +82,7 @@ class Push:
         self.z0 = None
         self.calls = 0
         self.state = "waiting"
-        self.start = self.prev = self.vec = None
+        self.start = self.prev = self.vec = self.last = None
         self.push_step, self.push_steps, self.peak, self.end, self.after = None, 0, 0.0, 0.0, 0
 
     def _vector(self, eef: np.ndarray, basket: np.ndarray) -> np.ndarray:
@@ -103,9 +105,12 @@ class Push:
             return None
         if self.state == "waiting":
             q = np.asarray(obs["robot0_gripper_qpos"], dtype=np.float64)
+            step, self.last = (None if self.last is None else eef - self.last), eef.copy()
             held = (float(q[0] - q[1]) >= HELD_FINGERS and np.linalg.norm(obj - eef) < HELD_REACH
                     and obj[2] >= self.z0 + LIFT)
-            if not held:
+            # the lift is over: the hand no longer rises (< 3 mm a step) or moves mostly sideways
+            carrying = step is not None and (step[2] < LIFT_DONE or np.linalg.norm(step[:2]) > 2 * step[2])
+            if not (held and carrying):
                 return None
             self.state, self.start, self.prev, self.push_step = "pushing", eef.copy(), eef.copy(), self.calls - 1
             self.vec = self._vector(eef, np.asarray(obs[f"{task.basket}_pos"], dtype=np.float64))
@@ -278,8 +283,8 @@ def run(config: RecoveryConfig, command: str = "nudge bench libero-recovery") ->
     head = (f"Command: `{command}`  \nMachine: {m['cpu']} ({m['logical_cores']} logical cores), Python {m['python']}, "
             f"torch {m['torch']}, {m['date']}; {time.perf_counter() - t0:.0f} s for {total} new episodes.  \n"
             f"Obstacle-free, unguided; tasks {list(config.tasks)}, init states {list(config.inits)}, noise seed "
-            f"{config.noise_seed}; the displacement at the first control step the object is in the hand 3 cm above "
-            f"its settled height, by full-scale OSC deltas (gripper closed); 'up' +z, 'side' horizontal, left of the "
+            f"{config.noise_seed}; the displacement at the first control step of the carry (the object in the hand, "
+            f">= 3 cm above its settled height, the lift over), by full-scale OSC deltas (gripper closed); 'up' +z, 'side' horizontal, left of the "
             f"way to the basket. Policies: " + ", ".join(f"{n} ({policy_path(n).name}, sha256 {shas[n]})"
                                                           for n in config.policies) + ".\n\n")
     (out / "recovery.md").write_text(head + tables(rows) + "\n")
