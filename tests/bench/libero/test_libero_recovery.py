@@ -85,3 +85,14 @@ def test_an_unknown_policy_names_the_shipped_ones(tmp_path):
     with pytest.raises(FileNotFoundError, match="'nope'.*default, dart"):
         policy_path("nope")
     assert policy_path(None) == policy_path("default") == pretrained_path()
+
+
+def test_the_dart_policy_ships_small_and_says_what_it_was_trained_on():
+    pytest.importorskip("safetensors")
+    from nudge.bench.libero.policy import load_policy, policy_path
+
+    path = policy_path("dart")
+    assert path.name == "libero_policy_dart.safetensors" and path.stat().st_size <= 5 * 2 ** 20
+    assert (path.parent / "libero_policy_dart.README.md").exists()
+    info = load_policy("dart").info
+    assert info["num_demos"] == 298 and info["inits"] == list(range(20, 50)) and info["steps_done"] == 15000

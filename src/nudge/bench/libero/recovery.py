@@ -25,7 +25,8 @@ Cells: every policy x (unperturbed, direction x displacement) x task x init stat
 sampler noise is the benchmark's (``--noise-seed``, per (task, init)), so the unperturbed
 cell is ``nudge bench libero --conditions none --methods unguided`` episode for episode.
 Records go to ``<out>/episodes/task<k>.jsonl`` as they finish (a rerun resumes, and a
-run with more policies adds their episodes); ``recovery.json`` (every record, summary,
+run with more policies adds their episodes; an episode is known by the checkpoint's
+sha256, so a file renamed or shipped under a short name is not rerun); ``recovery.json`` (every record, summary,
 command, machine) and ``recovery.md`` (the table: success and its ratio to the
 unperturbed rate, the bars 90 % at 5 cm and 75 % at 10 cm) at the end.
 
@@ -196,7 +197,8 @@ def recovery_job(config: RecoveryConfig, task_index: int, todo: list, path: str)
 
 
 def _key(r: dict) -> tuple:
-    return r["policy"], r["policy_sha"], r["direction"], round(float(r["distance"]), 4), r["task"], r["init"]
+    """An episode's identity: the checkpoint's content (not its name), the cell, task and init."""
+    return r["policy_sha"], r["direction"], round(float(r["distance"]), 4), r["task"], r["init"]
 
 
 def summarize(records: list[dict], config: RecoveryConfig, shas: dict) -> list[dict]:
@@ -207,8 +209,7 @@ def summarize(records: list[dict], config: RecoveryConfig, shas: dict) -> list[d
     for name in config.policies:
         base = None
         for direction, dist in cells(config):
-            rs = [r for r in records if r["policy"] == name and r["policy_sha"] == shas[name]
-                  and r["direction"] == direction and abs(float(r["distance"]) - dist) < 1e-9]
+            rs = [r for r in records if r["policy_sha"] == shas[name] and r["direction"] == direction and abs(float(r["distance"]) - dist) < 1e-9]
             if not rs:
                 continue
             n = len(rs)
@@ -265,7 +266,7 @@ def run(config: RecoveryConfig, command: str = "nudge bench libero-recovery") ->
     jobs, total = [], 0
     for t in config.tasks:
         todo = [(name, shas[name], d, x, i) for name in config.policies for d, x in cells(config) for i in config.inits
-                if (name, shas[name], d, round(x, 4), t, i) not in done]
+                if (shas[name], d, round(x, 4), t, i) not in done]
         if todo:
             jobs.append((config, t, todo, str(out / "episodes" / f"task{t}.jsonl")))
             total += len(todo)
@@ -275,9 +276,10 @@ def run(config: RecoveryConfig, command: str = "nudge bench libero-recovery") ->
             ex.map(recovery_job, jobs, Progress("libero recovery", total, jsonl_counter(out / "episodes")))
         finally:
             _close_task()
-    keep = {(n, shas[n], d, round(x, 4), t, i) for n in config.policies for d, x in cells(config)
+    keep = {(shas[n], d, round(x, 4), t, i) for n in config.policies for d, x in cells(config)
             for t in config.tasks for i in config.inits}
-    records = [r for r in _records(out) if _key(r) in keep]
+    names = {shas[n]: n for n in config.policies}
+    records = [{**r, "policy": names[r["policy_sha"]]} for r in _records(out) if _key(r) in keep]
     rows = summarize(records, config, shas)
     m = machine_info()
     head = (f"Command: `{command}`  \nMachine: {m['cpu']} ({m['logical_cores']} logical cores), Python {m['python']}, "
