@@ -36,7 +36,7 @@ def test_every_option_has_help_and_no_markup():
     assert {"nudge spherize", "nudge serve-esdf", "nudge robots", "nudge demo", "nudge bench sphere",
             "nudge bench sphere-demos", "nudge bench sphere-train", "nudge demo sphere", "nudge demo libero",
             "nudge bench libero", "nudge bench libero-check", "nudge bench libero-fidelity", "nudge bench libero-video",
-            "nudge view", "nudge bench libero-trace"} <= seen
+            "nudge view", "nudge bench libero-trace", "nudge bench libero-recovery"} <= seen
 
 
 @pytest.mark.parametrize("argv, prog, says", [

@@ -46,6 +46,7 @@ def _in_fresh_python(argv: list[str]) -> dict:
     (["bench", "libero-trace", "--method", "omniguide", "--condition", "moving"], 2),
     (["spherize", "--help"], 0), (["spherize", "--bogus"], 2), (["serve-esdf", "--help"], 0), (["robots", "--help"], 0),
     (["bench", "libero", "--workers", "0"], 2),
+    (["bench", "libero-recovery", "--displacements", "0.5"], 2), (["bench", "libero-demos", "--dart", "-1"], 2),
 ])
 def test_help_and_argument_errors_never_import_torch(argv, rc):
     res = _in_fresh_python(argv)
@@ -64,7 +65,7 @@ def test_only_the_chosen_command_is_imported():
 def test_bench_help_lists_every_task_command_and_demo_each_demo():
     out = _in_fresh_python(["bench", "--help"])["out"]
     for name in ("sphere", "sphere-demos", "sphere-train", "libero", "libero-demos", "libero-train", "libero-check",
-                 "libero-fidelity", "libero-video"):
+                 "libero-fidelity", "libero-video", "libero-recovery"):
         assert re.search(rf"^\s+{name}\s", out, re.M), f"nudge bench --help does not list {name}"
     top = _in_fresh_python(["--help"])["out"]
     assert "sphere-manifold experiment" not in top and "LIBERO" in top
