@@ -93,53 +93,50 @@ class ExpertParams:
     tol_grasp: float = 0.006  # tolerance at the grasp point (m)
 
 
-def draw_params(rng: np.random.Generator) -> ExpertParams:
-    """An episode's parameters (module doc: the variation the demonstrations carry)."""
+# The ranges each spread draws from, in draw order: (low, high) for uniform floats, and the
+# integer dwell times as (low, high) with high exclusive (``rng.integers``).
+_DEFAULT = dict(approach=0.02, grasp=(0.004, 0.003), hover=(0.05, 0.10), depth=(0.025, 0.04), carry=(0.04, 0.08),
+                basket=0.02, release=(0.04, 0.07), gain=(15.0, 25.0), vmax=(0.7, 1.0), noise=(0.0, 0.06),
+                noise_rho=(0.5, 0.85), grasp_steps=(10, 16), release_steps=(8, 14))
+_WIDE = dict(approach=0.04, grasp=(0.005, 0.004), hover=(0.04, 0.14), depth=(0.025, 0.045), carry=(0.02, 0.16),
+             basket=0.03, release=(0.03, 0.09), gain=(10.0, 30.0), vmax=(0.5, 1.0), noise=(0.0, 0.08),
+             noise_rho=(0.5, 0.9), grasp_steps=(8, 20), release_steps=(6, 18))
+
+
+def _draw(rng: np.random.Generator, r: dict) -> ExpertParams:
+    """One episode's parameters from the ranges ``r`` (:data:`_DEFAULT` or :data:`_WIDE`)."""
     u = rng.uniform
     ang = u(0, 2 * np.pi)
-    r = u(0.0, 0.02)
+    rad = u(0.0, r["approach"])
     return ExpertParams(
-        approach_offset=(float(r * np.cos(ang)), float(r * np.sin(ang))),
-        grasp_offset=(float(u(-0.004, 0.004)), float(u(-0.003, 0.003))),
-        hover_height=float(u(0.05, 0.10)),
-        grasp_depth=float(u(0.025, 0.04)),
-        carry_margin=float(u(0.04, 0.08)),
-        basket_offset=(float(u(-0.02, 0.02)), float(u(-0.02, 0.02))),
-        release_gap=float(u(0.04, 0.07)),
-        gain=float(u(15.0, 25.0)),
-        vmax=float(u(0.7, 1.0)),
-        noise=float(u(0.0, 0.06)),
-        noise_rho=float(u(0.5, 0.85)),
-        grasp_steps=int(rng.integers(10, 16)),
-        release_steps=int(rng.integers(8, 14)),
+        approach_offset=(float(rad * np.cos(ang)), float(rad * np.sin(ang))),
+        grasp_offset=(float(u(-r["grasp"][0], r["grasp"][0])), float(u(-r["grasp"][1], r["grasp"][1]))),
+        hover_height=float(u(*r["hover"])),
+        grasp_depth=float(u(*r["depth"])),
+        carry_margin=float(u(*r["carry"])),
+        basket_offset=(float(u(-r["basket"], r["basket"])), float(u(-r["basket"], r["basket"]))),
+        release_gap=float(u(*r["release"])),
+        gain=float(u(*r["gain"])),
+        vmax=float(u(*r["vmax"])),
+        noise=float(u(*r["noise"])),
+        noise_rho=float(u(*r["noise_rho"])),
+        grasp_steps=int(rng.integers(*r["grasp_steps"])),
+        release_steps=int(rng.integers(*r["release_steps"])),
     )
+
+
+def draw_params(rng: np.random.Generator) -> ExpertParams:
+    """An episode's parameters (module doc: the variation the demonstrations carry)."""
+    return _draw(rng, _DEFAULT)
 
 
 def draw_params_wide(rng: np.random.Generator) -> ExpertParams:
     """A wider spread than :func:`draw_params`: carry heights (the held object 2-16 cm over
     the basket's rim), hover heights, approach (up to 4 cm) and basket (+-3 cm) offsets,
     release heights, gains and speed limits (0.5-1.0), dwell times."""
-    u = rng.uniform
-    ang = u(0, 2 * np.pi)
-    r = u(0.0, 0.04)
-    return ExpertParams(
-        approach_offset=(float(r * np.cos(ang)), float(r * np.sin(ang))),
-        grasp_offset=(float(u(-0.005, 0.005)), float(u(-0.004, 0.004))),
-        hover_height=float(u(0.04, 0.14)),
-        grasp_depth=float(u(0.025, 0.045)),
-        carry_margin=float(u(0.02, 0.16)),
-        basket_offset=(float(u(-0.03, 0.03)), float(u(-0.03, 0.03))),
-        release_gap=float(u(0.03, 0.09)),
-        gain=float(u(10.0, 30.0)),
-        vmax=float(u(0.5, 1.0)),
-        noise=float(u(0.0, 0.08)),
-        noise_rho=float(u(0.5, 0.9)),
-        grasp_steps=int(rng.integers(8, 20)),
-        release_steps=int(rng.integers(6, 18)),
-    )
+    return _draw(rng, _WIDE)
 
 
-#: the expert's parameter spreads (``--spread``): name -> draw
 SPREADS = {"default": draw_params, "wide": draw_params_wide}
 
 
